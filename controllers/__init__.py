@@ -1,0 +1,1 @@
+"""Discrete controllers (PID, FPID, LFC, FLFC) and the reference generator; no FMI."""

@@ -1,0 +1,93 @@
+"""The EHA plant's parameter record (SI units, spec section 1)."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .interface import check_finite, check_nonnegative, check_positive, param
+
+__all__ = ["EhaParams"]
+
+
+@dataclass(frozen=True)
+class EhaParams:
+    """Parameters of the pump-controlled single-rod cylinder.
+
+    Validates itself on construction: a non-positive area, mass, volume, bulk
+    modulus, density or stroke, ``A2 >= A1`` or a non-finite value raises
+    ``ValueError`` naming the parameter and the value.
+    """
+
+    A1: float = param(math.pi / 4 * 0.040**2, "m2", "cap-side piston area (bore 40 mm)")
+    A2: float = param(math.pi / 4 * (0.040**2 - 0.020**2), "m2", "rod-side piston area (rod 20 mm)")
+    stroke: float = param(0.100, "m", "total stroke, x in [-stroke/2, stroke/2]")
+    V_line: float = param(5.0e-5, "m3", "hose and manifold volume per side")
+    m_p: float = param(20.0, "kg", "piston and load mass")
+    beta_e: float = param(2.1e8, "Pa", "effective bulk modulus (oil, hoses, air)")
+    sigma_p: float = param(4.0e-7, "m3/rad", "pump displacement")
+    omega_max: float = param(100 * math.pi, "rad/s", "motor speed limit")
+    C_leak: float = param(5.0e-13, "m3/(s.Pa)", "internal leakage coefficient")
+    C_d: float = param(0.61, "1", "discharge coefficient of the valves")
+    rho: float = param(850.0, "kg/m3", "oil density")
+    p_cr: float = param(1.0e4, "Pa", "laminar-turbulent transition pressure of the orifices")
+    P_acc: float = param(0.5e6, "Pa", "accumulator (charge) pressure, gauge")
+    A_pocv: float = param(1.0e-5, "m2", "PoCV full opening area")
+    A_leak_v: float = param(1.0e-12, "m2", "closed-valve leakage area")
+    p_crack: float = param(0.03e6, "Pa", "PoCV cracking pressure")
+    dp_open: float = param(0.10e6, "Pa", "PoCV crack-to-full-open pressure range")
+    k_pilot: float = param(3.0, "1", "PoCV pilot ratio")
+    dp_smooth: float = param(1.0e3, "Pa", "rounding of the pilot's smooth max")
+    P_relief: float = param(10.0e6, "Pa", "relief valve setting")
+    dp_relief: float = param(0.5e6, "Pa", "relief valve regulation range")
+    A_relief: float = param(1.0e-5, "m2", "relief valve full opening area")
+    K_sp: float = param(2.0e4, "N/m", "load spring stiffness")
+    B_v: float = param(760.0, "N.s/m", "viscous damping")
+    F_C: float = param(50.0, "N", "Coulomb friction force")
+    F_brk: float = param(60.0, "N", "breakaway friction force")
+    v_brk: float = param(0.01, "m/s", "breakaway friction velocity")
+    K_stop: float = param(1.0e8, "N/m", "end-stop penalty stiffness")
+    C_stop: float = param(1.0e4, "N.s/m", "end-stop penalty damping")
+    x0: float = param(0.0, "m", "initial piston position (0 = mid-stroke)")
+
+    def __post_init__(self) -> None:
+        check_finite(self)
+        check_positive(self, "A1", "A2", "stroke", "V_line", "m_p", "beta_e", "rho",
+                       "sigma_p", "omega_max", "C_d", "p_cr", "A_pocv", "A_leak_v",
+                       "dp_open", "dp_smooth", "dp_relief", "A_relief", "v_brk", "K_stop")
+        check_nonnegative(self, "C_leak", "K_sp", "B_v", "F_C", "F_brk", "C_stop",
+                          "k_pilot", "P_acc", "p_crack")
+        if not self.A2 < self.A1:
+            raise ValueError(f"EhaParams.A2 must be smaller than A1 (single-rod cylinder), "
+                             f"got A2={self.A2!r} >= A1={self.A1!r}")
+        if not self.P_relief > self.P_acc:
+            raise ValueError(f"EhaParams.P_relief must exceed P_acc, got P_relief={self.P_relief!r}")
+        if abs(self.x0) > self.stroke / 2:
+            raise ValueError(f"EhaParams.x0 must lie within ±stroke/2, got {self.x0!r}")
+        if self.A_leak_v > min(self.A_pocv, self.A_relief):
+            raise ValueError(f"EhaParams.A_leak_v must not exceed the valve openings, got {self.A_leak_v!r}")
+
+    @property
+    def V01(self) -> float:
+        """Cap-side dead volume at mid-stroke: A1·stroke/2 + V_line."""
+        return self.A1 * self.stroke / 2 + self.V_line
+
+    @property
+    def V02(self) -> float:
+        """Rod-side dead volume at mid-stroke: A2·stroke/2 + V_line."""
+        return self.A2 * self.stroke / 2 + self.V_line
+
+    def initial_state(self) -> tuple[float, float, float, float]:
+        """x0, v = 0, p1 = P_acc, p2 from the force balance."""
+        p2 = (self.A1 * self.P_acc - self.K_sp * self.x0) / self.A2
+        return (self.x0, 0.0, self.P_acc, p2)
+
+    def kernel(self) -> tuple[float, ...]:
+        """The flat tuple of (partly derived) constants the numerical kernel reads."""
+        return (
+            self.A1, self.A2, self.stroke / 2, self.V01, self.V02, self.m_p, self.beta_e,
+            self.sigma_p, self.omega_max, self.C_leak, self.C_d * math.sqrt(2.0 / self.rho),
+            self.p_cr**2, self.P_acc, self.A_pocv, self.A_leak_v, self.p_crack, self.dp_open,
+            self.k_pilot, self.dp_smooth**2, self.P_relief, self.dp_relief, self.A_relief,
+            self.K_sp, self.B_v, self.F_C, self.F_brk, self.v_brk * math.sqrt(2.0),
+            self.v_brk / 10.0, self.K_stop, self.C_stop,
+        )

@@ -1,0 +1,103 @@
+"""The stateful EHA plant: state, tolerance, outputs, one communication step at a time."""
+from __future__ import annotations
+
+import math
+
+from .interface import Signal
+from .kernel import STATUS_NONFINITE, STATUS_OK, default_kernel
+from .params import EhaParams
+
+__all__ = ["Plant", "PlantError", "DEFAULT_RTOL", "STATE_SCALE"]
+
+DEFAULT_RTOL = 1e-6
+# Absolute tolerance = rtol × these magnitudes (x, v, p1, p2). They are the
+# resolutions the closed loop needs (sub-µm position, sub-Pa pressure at 1e-6),
+# so that states crossing zero are still controlled to the relative tolerance.
+STATE_SCALE = (1e-3, 1e-3, 1e5, 1e5)
+# Largest internal step: keeps the end-stop contact and the PoCV switching
+# (real pole near -5.5e3 1/s) resolved, whatever the communication step.
+H_MAX = 1e-3
+
+
+class PlantError(RuntimeError):
+    """The integrator could not advance the plant (diverging or non-finite state)."""
+
+
+class Plant:
+    """Pump-controlled single-rod cylinder (spec section 1), 4 states [x, v, p1, p2].
+
+    ``step(t, h, omega, F_load)`` advances one communication step with the
+    inputs held; integration is Rodas4 (L-stable, order 4) with error control
+    at relative tolerance ``rtol``.
+    """
+
+    NAME = "EhaPlant"
+    DESCRIPTION = ("Electro-hydraulic actuator: bidirectional servo pump, single-rod cylinder, "
+                   "pilot-operated check valves, relief valves, leakage, Stribeck friction, "
+                   "spring load and end stops")
+    Params = EhaParams
+    INPUTS = (
+        Signal("omega", "rad/s", "pump speed command (clamped to ±omega_max)"),
+        Signal("F_load", "N", "external load force, positive against extension"),
+    )
+    OUTPUTS = (
+        Signal("x", "m", "piston position, 0 at mid-stroke, positive extends"),
+        Signal("v", "m/s", "piston velocity"),
+        Signal("a", "m/s2", "piston acceleration", depends_on=("F_load",)),
+        Signal("p1", "Pa", "cap-side chamber pressure (gauge)"),
+        Signal("p2", "Pa", "rod-side chamber pressure (gauge)"),
+        Signal("pL", "Pa", "load pressure p1 - (A2/A1)·p2"),
+        Signal("q_pump", "m3/s", "pump flow sigma_p·omega (after the speed limit)", depends_on=("omega",)),
+        Signal("F_friction", "N", "Stribeck friction force (viscous part excluded)"),
+    )
+
+    def __init__(self, params: EhaParams | None = None, rtol: float = DEFAULT_RTOL, kernel=None):
+        self.params = params if params is not None else EhaParams()
+        self.kernel = kernel if kernel is not None else default_kernel()
+        self.set_tolerance(rtol)
+        self.reset()
+
+    def set_tolerance(self, rtol: float) -> None:
+        if not (math.isfinite(rtol) and 0 < rtol < 1):
+            raise ValueError(f"relative tolerance must be in (0, 1), got {rtol!r}")
+        self.rtol = float(rtol)
+        self.atol = tuple(self.rtol * s for s in STATE_SCALE)
+
+    SAMPLED = False
+
+    def reset(self, start_time: float = 0.0) -> None:
+        """Back to the initial state of the parameter set (spec: force balance at x0)."""
+        self._P = self.params.kernel()
+        self.state = self.params.initial_state()
+        self.h_next = 1e-5
+        self.time = float(start_time)
+        self.steps_accepted = 0
+        self.steps_rejected = 0
+
+    def step(self, t: float, h: float, omega: float, F_load: float) -> None:
+        """Advance from ``t`` to ``t + h`` with ``omega`` and ``F_load`` held."""
+        if not h > 0:
+            raise ValueError(f"step size must be positive, got {h!r}")
+        if not (math.isfinite(omega) and math.isfinite(F_load)):
+            raise ValueError(f"inputs must be finite, got omega={omega!r}, F_load={F_load!r}")
+        x, v, p1, p2 = self.state
+        r = self.kernel.advance(x, v, p1, p2, omega, F_load, h, self.h_next, H_MAX,
+                                self.rtol, self.atol, self._P)
+        self.steps_accepted += r[5]
+        self.steps_rejected += r[6]
+        if r[7] != STATUS_OK:
+            what = "a non-finite state" if r[7] == STATUS_NONFINITE else "a step size below 1e-12·h"
+            raise PlantError(f"plant integration failed in [{t!r}, {t + h!r}] s: {what} "
+                             f"(state x={r[0]!r}, v={r[1]!r}, p1={r[2]!r}, p2={r[3]!r})")
+        self.state = (r[0], r[1], r[2], r[3])
+        self.h_next = r[4]
+        self.time = t + h
+
+    def outputs(self, omega: float, F_load: float) -> tuple[float, ...]:
+        """Outputs at the current state with the given inputs, in ``OUTPUTS`` order."""
+        x, v, p1, p2 = self.state
+        P = self._P
+        a = self.kernel.rhs(x, v, p1, p2, omega, F_load, P)[1]
+        wmax = P[8]
+        w = min(max(omega, -wmax), wmax)
+        return (x, v, a, p1, p2, p1 - P[1] / P[0] * p2, P[7] * w, self.kernel.friction(v, P)[0])

@@ -1,0 +1,1 @@
+"""Scenarios: declarative scenario files, the fmpy master, metrics, reports and the CLI."""
