@@ -57,6 +57,19 @@ class Plant:
         self.set_tolerance(rtol)
         self.reset()
 
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state["kernel"] = self.kernel.name  # kernel functions are rebuilt, not pickled
+        return state
+
+    def __setstate__(self, state):
+        from .kernel import compiled_kernel, python_kernel
+
+        state = dict(state)
+        name = state["kernel"]
+        state["kernel"] = (compiled_kernel() if name == "numba" else None) or python_kernel
+        self.__dict__.update(state)
+
     def set_tolerance(self, rtol: float) -> None:
         if not (math.isfinite(rtol) and 0 < rtol < 1):
             raise ValueError(f"relative tolerance must be in (0, 1), got {rtol!r}")

@@ -1,0 +1,209 @@
+"""The common shape of the discrete controllers: inputs, sampling, hold, parameters.
+
+Every controller samples the nine inputs of :data:`CONTROLLER_INPUTS` at
+``t_k``, computes its pump-speed command and holds it (and the gains in force)
+over ``[t_k, t_k + Ts]`` (spec sections 3 and 5). A subclass provides the
+parameter record, its outputs, ``_configure()`` (constants derived from the
+parameters), ``_reset_state()``, ``_initial_outputs()`` and ``update()``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from ehaplant.interface import Signal, check_finite, check_positive, param
+from ehaplant.params import EhaParams
+
+__all__ = ["CONTROLLER_INPUTS", "ControllerParams", "NominalPlantParams", "NOMINAL_FIELDS",
+           "SampledController", "clamp"]
+
+CONTROLLER_INPUTS: tuple[Signal, ...] = (
+    Signal("yd", "m", "reference position"),
+    Signal("yd_dot", "m/s", "first derivative of the reference position"),
+    Signal("yd_ddot", "m/s2", "second derivative of the reference position"),
+    Signal("yd_dddot", "m/s3", "third derivative of the reference position"),
+    Signal("x", "m", "measured piston position"),
+    Signal("v", "m/s", "measured piston velocity"),
+    Signal("a", "m/s2", "measured piston acceleration"),
+    Signal("p1", "Pa", "measured cap-side chamber pressure (gauge)"),
+    Signal("p2", "Pa", "measured rod-side chamber pressure (gauge)"),
+)
+INPUT_NAMES: tuple[str, ...] = tuple(s.name for s in CONTROLLER_INPUTS)
+
+# Relative tolerance on h / Ts being an integer.
+_STEP_RTOL = 1e-9
+
+_EHA_FIELDS = {f.name: f for f in dataclasses.fields(EhaParams)}
+
+# EhaParams fields the model-based controllers (LFC, FLFC) use as their nominal plant.
+NOMINAL_FIELDS: tuple[str, ...] = (
+    "A1", "A2", "stroke", "V_line", "m_p", "beta_e", "sigma_p", "omega_max", "C_leak", "C_d",
+    "rho", "p_cr", "P_acc", "A_pocv", "A_leak_v", "p_crack", "dp_open", "k_pilot", "dp_smooth",
+    "P_relief", "dp_relief", "A_relief", "K_sp", "B_v", "F_C", "F_brk", "v_brk",
+)
+
+
+def clamp(value: float, limit: float) -> float:
+    """``value`` clipped to ``[-limit, limit]``."""
+    return -limit if value < -limit else limit if value > limit else value
+
+
+def _nominal(name: str) -> Any:
+    """A parameter field mirroring ``EhaParams.<name>`` (same default and unit)."""
+    f = _EHA_FIELDS[name]
+    return param(f.default, f.metadata["unit"], "nominal plant model: " + f.metadata["description"])
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    """Parameters every controller has: the sample time and the pump-speed limit."""
+
+    Ts: float = param(1.0e-3, "s", "sample time; the command is held between samples")
+    omega_max: float = param(_EHA_FIELDS["omega_max"].default, "rad/s",
+                             "motor speed limit: the command is clamped to ±omega_max "
+                             "(the PID's 10 V command corresponds to omega_max)")
+
+    def __post_init__(self) -> None:
+        check_finite(self)
+        check_positive(self, "Ts", "omega_max")
+
+
+@dataclass(frozen=True)
+class NominalPlantParams(ControllerParams):
+    """Sample time plus the controller's own nominal plant model (``EhaParams`` names).
+
+    The nominal fields default to the plant's values and can be set apart from
+    the plant's for robustness studies; they are validated by ``EhaParams``.
+    """
+
+    A1: float = _nominal("A1")
+    A2: float = _nominal("A2")
+    stroke: float = _nominal("stroke")
+    V_line: float = _nominal("V_line")
+    m_p: float = _nominal("m_p")
+    beta_e: float = _nominal("beta_e")
+    sigma_p: float = _nominal("sigma_p")
+    C_leak: float = _nominal("C_leak")
+    C_d: float = _nominal("C_d")
+    rho: float = _nominal("rho")
+    p_cr: float = _nominal("p_cr")
+    P_acc: float = _nominal("P_acc")
+    A_pocv: float = _nominal("A_pocv")
+    A_leak_v: float = _nominal("A_leak_v")
+    p_crack: float = _nominal("p_crack")
+    dp_open: float = _nominal("dp_open")
+    k_pilot: float = _nominal("k_pilot")
+    dp_smooth: float = _nominal("dp_smooth")
+    P_relief: float = _nominal("P_relief")
+    dp_relief: float = _nominal("dp_relief")
+    A_relief: float = _nominal("A_relief")
+    K_sp: float = _nominal("K_sp")
+    B_v: float = _nominal("B_v")
+    F_C: float = _nominal("F_C")
+    F_brk: float = _nominal("F_brk")
+    v_brk: float = _nominal("v_brk")
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.plant_params()
+
+    def plant_params(self) -> EhaParams:
+        """The nominal plant as an ``EhaParams`` (the other fields at their defaults).
+
+        Raises ``ValueError`` naming the offending field of this record.
+        """
+        try:
+            return EhaParams(**{name: getattr(self, name) for name in NOMINAL_FIELDS})
+        except ValueError as exc:
+            raise ValueError(str(exc).replace("EhaParams.", f"{type(self).__name__}.")) from None
+
+
+class SampledController:
+    """Base of the discrete controllers (protocol of ``ehaplant.interface``).
+
+    ``update(t, *inputs)`` runs one sample; ``step(t, h, *inputs)`` one
+    communication step of ``n = h / Ts`` samples; ``outputs()`` returns the
+    held ``(omega, gain1, gain2, gain3)``.
+    """
+
+    NAME = "Controller"
+    DESCRIPTION = ""
+    Params: type = ControllerParams
+    INPUTS: tuple[Signal, ...] = CONTROLLER_INPUTS
+    OUTPUTS: tuple[Signal, ...] = ()
+    SAMPLED = True
+
+    def __init__(self, params: Any = None):
+        if params is None:
+            params = self.Params()
+        elif not isinstance(params, self.Params):
+            raise ValueError(f"{type(self).__name__} needs {self.Params.__name__}, "
+                             f"got {type(params).__name__}")
+        self.params = params
+        self.reset()
+
+    # -- to provide in subclasses ------------------------------------------------
+    def _configure(self) -> None:
+        """Derive the per-sample constants from ``self.params``."""
+
+    def _reset_state(self) -> None:
+        raise NotImplementedError
+
+    def _initial_outputs(self) -> tuple[float, ...]:
+        raise NotImplementedError
+
+    def update(self, t: float, *inputs: float) -> float:
+        """One sample at ``t``: advance the state, set the held outputs, return omega."""
+        raise NotImplementedError
+
+    # -- the protocol ---------------------------------------------------------------
+    def reset(self, start_time: float = 0.0) -> None:
+        """Initial state; outputs omega = 0 and the nominal (or minimum) gains."""
+        self._configure()
+        self._Ts = float(self.params.Ts)
+        self.time = float(start_time)
+        self._reset_state()
+        self._held = self._initial_outputs()
+
+    def samples_in(self, h: float) -> int:
+        """The number of samples ``n = h / Ts`` in a step; ``ValueError`` unless an integer >= 1."""
+        Ts = self._Ts
+        try:
+            n = round(h / Ts)
+        except (TypeError, ValueError, OverflowError):
+            raise ValueError(f"{self.NAME}: step size must be a finite number, got {h!r}") from None
+        if n < 1 or abs(h - n * Ts) > _STEP_RTOL * max(abs(h), Ts):
+            raise ValueError(f"{self.NAME}: communication step h={h!r} s is not a positive integer "
+                             f"multiple of the sample time Ts={Ts!r} s")
+        return n
+
+    def step(self, t: float, h: float, *inputs: float) -> None:
+        """Advance from ``t`` to ``t + h`` (``h = n·Ts``) with the inputs sampled at ``t``.
+
+        The controller only knows the inputs at ``t``, so it runs ``n`` samples
+        at ``t + i·Ts`` on these same inputs (advancing its integrator, filter
+        and memory ``n`` times) and holds over the whole step the command
+        computed at the first sample, ``t``: the command a controller running
+        at ``Ts`` would apply at ``t``. With ``h = Ts`` (the normal case) this
+        is one ``update``.
+        """
+        n = self.samples_in(h)
+        if len(inputs) != len(self.INPUTS):
+            raise ValueError(f"{self.NAME}.step takes {len(self.INPUTS)} inputs "
+                             f"({', '.join(INPUT_NAMES)}), got {len(inputs)}")
+        for name, value in zip(INPUT_NAMES, inputs):
+            if not math.isfinite(value):
+                raise ValueError(f"{self.NAME}: input {name} must be finite, got {value!r}")
+        self.update(t, *inputs)
+        held = self._held
+        Ts = self._Ts
+        for i in range(1, n):
+            self.update(t + i * Ts, *inputs)
+        self._held = held
+        self.time = t + h
+
+    def outputs(self, *inputs: float) -> tuple[float, ...]:
+        """The held outputs, in ``OUTPUTS`` order (the inputs are not needed)."""
+        return self._held

@@ -1,0 +1,152 @@
+"""Build the project's FMUs with pythonfmu, reproducibly from the current source.
+
+Each FMU packs its slave module (under a unique module name, since pythonfmu
+FMUs share one interpreter and module cache in a process) and the project
+packages it imports (``ehaplant``, ``controllers``, ``fmus``) into
+``resources/``. The archive is then rewritten with sorted entries, fixed
+timestamps and a GUID derived from its content, so the same source gives the
+same bytes, and a build stamp records the source hash for staleness checks.
+"""
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import shutil
+import sys
+import tempfile
+import uuid
+import zipfile
+from pathlib import Path
+from typing import Callable, Iterable
+
+from .models import SLAVE_MODULES, slave_source
+
+__all__ = ["build_fmu", "build_all", "stale", "source_hash", "PACKAGES", "STAMP"]
+
+ROOT = Path(__file__).resolve().parent.parent
+PACKAGES = ("ehaplant", "controllers", "fmus")
+STAMP = "resources/eha_build.json"
+_PLACEHOLDER_GUID = "{00000000-0000-0000-0000-000000000000}"
+_DATE = (1980, 1, 1, 0, 0, 0)
+
+
+def _module_name(name: str) -> str:
+    return f"ehacosim_{name}"
+
+
+def _package_files() -> list[Path]:
+    files = []
+    for pkg in PACKAGES:
+        files += sorted(p for p in (ROOT / pkg).rglob("*.py") if "__pycache__" not in p.parts)
+    return files
+
+
+def source_hash(name: str) -> str:
+    """Hash of everything that goes into the FMU ``name``: sources and pythonfmu's version."""
+    import pythonfmu
+
+    h = hashlib.sha256()
+    h.update(f"{name}\0{pythonfmu.__version__}\0".encode())
+    for path in [slave_source(name)] + _package_files():
+        h.update(path.relative_to(ROOT).as_posix().encode() + b"\0")
+        h.update(path.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
+def _stage(tmp: Path, name: str) -> tuple[Path, list[Path]]:
+    script = tmp / f"{_module_name(name)}.py"
+    shutil.copyfile(slave_source(name), script)
+    staged = []
+    for pkg in PACKAGES:
+        dst = tmp / "pkgs" / pkg
+        for src in sorted((ROOT / pkg).rglob("*.py")):
+            if "__pycache__" in src.parts:
+                continue
+            target = dst / src.relative_to(ROOT / pkg)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(src, target)
+        staged.append(dst)
+    return script, staged
+
+
+def _repack(raw: Path, dest: Path, name: str, digest: str) -> None:
+    """Rewrite the archive reproducibly: sorted entries, fixed dates, content GUID, stamp."""
+    with zipfile.ZipFile(raw) as zin:
+        entries = {i.filename: zin.read(i) for i in zin.infolist() if not i.is_dir()}
+    stamp = json.dumps({"model": name, "source_sha256": digest}, indent=1).encode()
+    entries[STAMP] = stamp
+    content = hashlib.sha256()
+    for key in sorted(entries):
+        content.update(key.encode() + b"\0" + entries[key] + b"\0")
+    guid = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, f"eha-cosim/{name}/{content.hexdigest()}")) + "}"
+    md = entries["modelDescription.xml"].decode("utf-8")
+    if _PLACEHOLDER_GUID not in md:
+        raise RuntimeError(f"{name}: model description has no GUID placeholder")
+    entries["modelDescription.xml"] = md.replace(_PLACEHOLDER_GUID, guid).encode("utf-8")
+    tmp = dest.with_suffix(".fmu.part")
+    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zout:
+        for key in sorted(entries):
+            info = zipfile.ZipInfo(key, date_time=_DATE)
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.external_attr = 0o644 << 16
+            zout.writestr(info, entries[key])
+    os.replace(tmp, dest)
+
+
+def build_fmu(name: str, dest_dir: Path) -> Path:
+    """Build the project FMU ``name`` into ``dest_dir / f"{name}.fmu"``."""
+    from pythonfmu import FmuBuilder
+
+    if name not in SLAVE_MODULES:
+        raise KeyError(f"unknown project FMU {name!r}; known: {', '.join(SLAVE_MODULES)}")
+    dest_dir = Path(dest_dir)
+    dest_dir.mkdir(parents=True, exist_ok=True)
+    digest = source_hash(name)
+    with tempfile.TemporaryDirectory(prefix="eha_build_") as tmpd:
+        tmp = Path(tmpd)
+        script, staged = _stage(tmp, name)
+        raw = FmuBuilder.build_FMU(script, dest=tmp / "out", project_files=staged)
+        # pythonfmu leaves the script's directory on sys.path
+        while str(tmp) in sys.path:
+            sys.path.remove(str(tmp))
+        sys.modules.pop(_module_name(name), None)
+        target = dest_dir / f"{name}.fmu"
+        _repack(Path(raw), target, name, digest)
+    return target
+
+
+def _stamp(path: Path) -> dict | None:
+    try:
+        with zipfile.ZipFile(path) as z:
+            return json.loads(z.read(STAMP))
+    except (OSError, KeyError, zipfile.BadZipFile, ValueError):
+        return None
+
+
+def stale(dest_dir: Path, names: Iterable[str] | None = None) -> list[str]:
+    """The models whose FMU in ``dest_dir`` is missing or built from other sources."""
+    out = []
+    for name in names or SLAVE_MODULES:
+        stamp = _stamp(Path(dest_dir) / f"{name}.fmu")
+        if stamp is None or stamp.get("source_sha256") != source_hash(name):
+            out.append(name)
+    return out
+
+
+def build_all(dest_dir: Path, names: Iterable[str] | None = None,
+              progress: Callable[[str], None] | None = None, only_stale: bool = False) -> list[Path]:
+    """Build the given (default: all) project FMUs; with ``only_stale`` skip up-to-date ones."""
+    names = list(names or SLAVE_MODULES)
+    for n in names:
+        if n not in SLAVE_MODULES:
+            raise KeyError(f"unknown project FMU {n!r}; known: {', '.join(SLAVE_MODULES)}")
+    todo = stale(dest_dir, names) if only_stale else names
+    paths = []
+    for i, name in enumerate(todo, 1):
+        path = build_fmu(name, dest_dir)
+        if progress:
+            progress(f"[{i}/{len(todo)}] built {path}")
+        paths.append(path)
+    return paths

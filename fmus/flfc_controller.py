@@ -1,0 +1,10 @@
+"""The FlfcController FMU: the fuzzy-tuned feedback-linearization controller (spec section 3, Table 2)."""
+from controllers.flfc import FLFC
+from fmus.base import CoreSlave
+
+
+class FlfcControllerSlave(CoreSlave):
+    """FlfcController as an FMI 2.0 co-simulation slave."""
+
+    core_class = FLFC
+    experiment = (0.0, 20.0, 1e-3, 1e-6)

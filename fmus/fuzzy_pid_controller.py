@@ -1,0 +1,10 @@
+"""The FuzzyPidController FMU: the fuzzy-scheduled PID controller (spec section 3, Table 1)."""
+from controllers.fpid import FuzzyPID
+from fmus.base import CoreSlave
+
+
+class FuzzyPidControllerSlave(CoreSlave):
+    """FuzzyPidController as an FMI 2.0 co-simulation slave."""
+
+    core_class = FuzzyPID
+    experiment = (0.0, 20.0, 1e-3, 1e-6)

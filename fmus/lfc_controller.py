@@ -1,0 +1,10 @@
+"""The LfcController FMU: the feedback-linearization controller (spec sections 2-3)."""
+from controllers.lfc import LFC
+from fmus.base import CoreSlave
+
+
+class LfcControllerSlave(CoreSlave):
+    """LfcController as an FMI 2.0 co-simulation slave."""
+
+    core_class = LFC
+    experiment = (0.0, 20.0, 1e-3, 1e-6)

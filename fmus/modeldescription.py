@@ -1,0 +1,123 @@
+"""The complete FMI 2.0 model description of a ``CoreSlave``.
+
+Written here instead of by pythonfmu 0.7, which leaves out units, output
+dependencies and initial unknowns, and declares flags that do not match the
+behaviour. Element order follows the FMI 2.0 schema.
+"""
+from __future__ import annotations
+
+from xml.etree.ElementTree import Element, SubElement
+
+from ehaplant.interface import UNITS
+
+__all__ = ["model_description", "CAPABILITIES", "GENERATION_DATE"]
+
+# Fixed so that a build from the same source gives the same bytes.
+GENERATION_DATE = "2026-01-01T00:00:00Z"
+
+#: Co-simulation capability flags, each matching what the slave does:
+#: - needsExecutionTool=false: the FMU runs the model itself (in an embedded
+#:   Python interpreter, a library dependency like any other); it does not
+#:   connect to a separate simulation tool.
+#: - canGetAndSetFMUstate / canSerializeFMUstate: the whole internal state is
+#:   captured (see CoreSlave._get_fmu_state) and tested.
+#: - canHandleVariableCommunicationStepSize: the plant takes any step; the
+#:   sampled controllers any multiple of Ts.
+CAPABILITIES = {
+    "needsExecutionTool": "false",
+    "canHandleVariableCommunicationStepSize": "true",
+    "canInterpolateInputs": "false",
+    "maxOutputDerivativeOrder": "0",
+    "canRunAsynchronuously": "false",
+    "canBeInstantiatedOnlyOncePerProcess": "false",
+    "canNotUseMemoryManagementFunctions": "true",
+    "canGetAndSetFMUstate": "true",
+    "canSerializeFMUstate": "true",
+    "providesDirectionalDerivative": "false",
+}
+
+_BASE_UNIT_ORDER = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
+
+
+def _fmt(value: float) -> str:
+    return repr(float(value))
+
+
+def model_description(slave) -> Element:
+    from pythonfmu._version import __version__ as pythonfmu_version
+
+    try:
+        from importlib.metadata import version
+
+        project_version = version("eha-cosim")
+    except Exception:  # noqa: BLE001 - inside an FMU the distribution is not installed
+        project_version = getattr(slave, "project_version", "0")
+    root = Element("fmiModelDescription", {
+        "fmiVersion": "2.0",
+        "modelName": slave.modelName,
+        "guid": "{00000000-0000-0000-0000-000000000000}",  # set by the builder from the content
+        "description": slave.description,
+        "author": slave.author,
+        "license": slave.license,
+        "version": project_version,
+        "generationTool": f"eha-cosim {project_version} (PythonFMU {pythonfmu_version})",
+        "generationDateAndTime": GENERATION_DATE,
+        "variableNamingConvention": "flat",
+        "numberOfEventIndicators": "0",
+    })
+    SubElement(root, "CoSimulation", {"modelIdentifier": slave.modelName, **CAPABILITIES})
+
+    units = sorted({s.unit for s in slave.specs if s.kind == "real"})
+    unit_defs = SubElement(root, "UnitDefinitions")
+    for name in units:
+        unit = SubElement(unit_defs, "Unit", {"name": name})
+        exps = UNITS[name]
+        if exps:
+            SubElement(unit, "BaseUnit", {k: str(exps[k]) for k in _BASE_UNIT_ORDER if k in exps})
+
+    cats = SubElement(root, "LogCategories")
+    for name, text in slave.log_categories.items():
+        SubElement(cats, "Category", {"name": name, "description": text})
+
+    start, stop, step, tol = slave.experiment
+    SubElement(root, "DefaultExperiment", {"startTime": _fmt(start), "stopTime": _fmt(stop),
+                                           "stepSize": _fmt(step), "tolerance": _fmt(tol)})
+
+    variables = SubElement(root, "ModelVariables")
+    for s in slave.specs:
+        attrs = {"name": s.name, "valueReference": str(s.vr), "description": s.description,
+                 "causality": s.causality}
+        if s.causality == "parameter":
+            attrs.update(variability="fixed", initial="exact")
+        elif s.causality == "input":
+            attrs.update(variability="continuous" if s.kind == "real" else "discrete")
+        else:
+            attrs.update(variability="continuous", initial="calculated")
+        sv = SubElement(variables, "ScalarVariable", attrs)
+        if s.kind == "real":
+            typ = {"unit": s.unit}
+            if s.causality != "output":
+                typ["start"] = _fmt(s.start)
+            SubElement(sv, "Real", typ)
+        elif s.kind == "integer":
+            SubElement(sv, "Integer", {"start": str(int(s.start))})
+        else:
+            SubElement(sv, "String", {"start": str(s.start)})
+
+    index = {s.name: s.vr + 1 for s in slave.specs}  # ModelVariables order = value reference order
+    params = " ".join(str(s.vr + 1) for s in slave.specs if s.causality == "parameter")
+    structure = SubElement(root, "ModelStructure")
+    outputs = [s for s in slave.specs if s.causality == "output"]
+    if outputs:
+        out_node = SubElement(structure, "Outputs")
+        for s in outputs:
+            deps = " ".join(str(index[d]) for d in s.depends_on)
+            SubElement(out_node, "Unknown", {"index": str(index[s.name]), "dependencies": deps,
+                                             "dependenciesKind": " ".join("dependent" for _ in s.depends_on)})
+        init_node = SubElement(structure, "InitialUnknowns")
+        for s in outputs:
+            # at initialization an output depends on every parameter and on the inputs it uses
+            deps = " ".join(x for x in (" ".join(str(index[d]) for d in s.depends_on), params) if x)
+            deps = " ".join(sorted(deps.split(), key=int))
+            SubElement(init_node, "Unknown", {"index": str(index[s.name]), "dependencies": deps})
+    return root
