@@ -16,7 +16,7 @@ from typing import Any
 from ehaplant.interface import Signal, check_finite, check_positive, param
 from ehaplant.params import EhaParams
 
-__all__ = ["CONTROLLER_INPUTS", "ControllerParams", "NominalPlantParams", "NOMINAL_FIELDS",
+__all__ = ["CONTROLLER_INPUTS", "INPUT_NAMES", "ControllerParams", "NominalPlantParams", "NOMINAL_FIELDS",
            "SampledController", "clamp"]
 
 CONTROLLER_INPUTS: tuple[Signal, ...] = (

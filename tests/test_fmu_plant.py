@@ -67,7 +67,7 @@ def test_model_description_is_complete_and_honest(fmu):
     # every parameter of the spec's table under the same name
     for f in dataclasses.fields(EhaParams):
         assert by_name[f.name][1].get("causality") == "parameter", f.name
-    assert by_name["Pa" and "p1"][1].find("Real").get("unit") == "Pa"
+    assert by_name["p1"][1].find("Real").get("unit") == "Pa"
     de = root.find("DefaultExperiment")
     assert float(de.get("stepSize")) == 1e-3 and float(de.get("tolerance")) == 1e-6
     deps = {}
@@ -127,7 +127,7 @@ def test_fmu_matches_high_accuracy_solution_through_reversals(fmu):
     got = np.array(got)
     ref = _reference_solution(n, h)
     assert np.max(np.abs(got[:, 0] - ref[:, 0])) < 1e-7
-    assert np.max(np.abs(got[:, 2:] - ref[:, 2:]) / np.abs(ref[:, 2:]).clip(min=1e5)) < 1e-4
+    assert np.max(np.abs(got[:, 2:] - ref[:, 2:]) / np.abs(ref[:, 2:])) < 1e-4
 
 
 def test_fmu_equals_core_called_directly(fmu):
