@@ -61,6 +61,18 @@ class CoreSlave(Fmi2Slave):
     #: (name, unit, description, default); passed to ``configure_core``
     extra_parameters: ClassVar[tuple[tuple[str, str, str, float], ...]] = ()
 
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        # PythonFMU 0.7's binary crashes the host at the second fmi2Instantiate
+        # (SIGSEGV in its lookup of the slave class) when the slave class body
+        # defines no function of its own; measured here, and a function added
+        # to the class afterwards does not help. So every slave class must
+        # define at least one method in its body (``configure_core`` will do).
+        if not any(callable(v) and getattr(v, "__module__", None) == cls.__module__
+                   for v in vars(cls).values()):
+            raise TypeError(f"{cls.__name__}: a pythonfmu slave class must define a method in its "
+                            f"body (PythonFMU 0.7 crashes on re-instantiation otherwise)")
+
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         cls = self.core_class

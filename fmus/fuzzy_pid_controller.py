@@ -8,3 +8,6 @@ class FuzzyPidControllerSlave(CoreSlave):
 
     core_class = FuzzyPID
     experiment = (0.0, 20.0, 1e-3, 1e-6)
+
+    def configure_core(self, core, extra):
+        """No FMU-only parameters (the method must exist: see CoreSlave.__init_subclass__)."""
