@@ -157,7 +157,13 @@ def make_kernel(decorate):
 
     @decorate
     def lu(c, J):
-        """Doolittle LU of W = c·I - J (no pivoting; the pivots are checked)."""
+        """Doolittle LU of W = c·I - J without pivoting.
+
+        The pivots are positive for this model's Jacobian structure at the step
+        sizes used (h <= 1 ms). Should one vanish, plain Python raises
+        ZeroDivisionError (the plant reports it as PlantError) and numba gives
+        inf/nan, which the error control rejects.
+        """
         w10 = -J[0]; w11 = c - J[1]; w12 = -J[2]; w13 = -J[3]
         w20 = -J[4]; w21 = -J[5]; w22 = c - J[6]; w23 = -J[7]
         w30 = -J[8]; w31 = -J[9]; w32 = -J[10]; w33 = c - J[11]
@@ -249,7 +255,8 @@ def make_kernel(decorate):
             s1 = atol[1] + rtol * max(abs(y1), abs(n1))
             s2 = atol[2] + rtol * max(abs(y2), abs(n2))
             s3 = atol[3] + rtol * max(abs(y3), abs(n3))
-            err = sqrt(0.25 * ((e0 / s0) ** 2 + (e1 / s1) ** 2 + (e2 / s2) ** 2 + (e3 / s3) ** 2))
+            q0 = e0 / s0; q1 = e1 / s1; q2 = e2 / s2; q3 = e3 / s3
+            err = sqrt(0.25 * (q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3))  # inf, not OverflowError
             if err <= 1.0:  # False for NaN
                 t = T if last else t + hs
                 y0 = n0; y1 = n1; y2 = n2; y3 = n3

@@ -56,6 +56,9 @@ class EhaParams:
                        "dp_open", "dp_smooth", "dp_relief", "A_relief", "v_brk", "K_stop")
         check_nonnegative(self, "C_leak", "K_sp", "B_v", "F_C", "F_brk", "C_stop",
                           "k_pilot", "P_acc", "p_crack")
+        for name in ("p_cr", "dp_smooth"):  # their squares must not underflow
+            if not getattr(self, name) >= 1.0:
+                raise ValueError(f"EhaParams.{name} must be at least 1 Pa, got {getattr(self, name)!r}")
         if not self.A2 < self.A1:
             raise ValueError(f"EhaParams.A2 must be smaller than A1 (single-rod cylinder), "
                              f"got A2={self.A2!r} >= A1={self.A1!r}")

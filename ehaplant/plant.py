@@ -89,19 +89,28 @@ class Plant:
 
     def step(self, t: float, h: float, omega: float, F_load: float) -> None:
         """Advance from ``t`` to ``t + h`` with ``omega`` and ``F_load`` held."""
-        if not h > 0:
-            raise ValueError(f"step size must be positive, got {h!r}")
+        if not (math.isfinite(h) and h > 0):
+            raise ValueError(f"step size must be positive and finite, got {h!r}")
         if not (math.isfinite(omega) and math.isfinite(F_load)):
             raise ValueError(f"inputs must be finite, got omega={omega!r}, F_load={F_load!r}")
         x, v, p1, p2 = self.state
-        r = self.kernel.advance(x, v, p1, p2, omega, F_load, h, self.h_next, H_MAX,
-                                self.rtol, self.atol, self._P)
+        try:
+            r = self.kernel.advance(x, v, p1, p2, omega, F_load, h, self.h_next, H_MAX,
+                                    self.rtol, self.atol, self._P)
+        except ArithmeticError as exc:  # the plain-Python kernel: a zero pivot or a 0/0
+            raise PlantError(f"plant integration failed in [{t!r}, {t + h!r}] s: "
+                             f"{type(exc).__name__}: {exc}") from exc
         self.steps_accepted += r[5]
         self.steps_rejected += r[6]
         if r[7] != STATUS_OK:
             what = "a non-finite state" if r[7] == STATUS_NONFINITE else "a step size below 1e-12·h"
             raise PlantError(f"plant integration failed in [{t!r}, {t + h!r}] s: {what} "
                              f"(state x={r[0]!r}, v={r[1]!r}, p1={r[2]!r}, p2={r[3]!r})")
+        P = self._P
+        if not (P[3] + P[0] * r[0] > 0 and P[4] - P[1] * r[0] > 0):
+            raise PlantError(f"plant left its stroke in [{t!r}, {t + h!r}] s: x={r[0]!r} m empties a "
+                             f"chamber (V_line={self.params.V_line!r} m3 is smaller than the end-stop "
+                             f"penetration times the piston area)")
         self.state = (r[0], r[1], r[2], r[3])
         self.h_next = r[4]
         self.time = t + h

@@ -15,7 +15,6 @@ import pytest
 from fmpy.validation import validate_fmu
 
 from ehaplant import EhaParams, Plant
-from ehaplant.kernel import python_kernel as K
 from fmu_support import Instance, build_into
 from profiles import load_profile, omega_profile
 
@@ -90,42 +89,19 @@ def test_build_is_reproducible(tmp_path):
     assert a == b
 
 
-def _reference_solution(n_steps: int, h: float) -> np.ndarray:
-    """Radau at rtol 1e-10 with the analytic Jacobian, inputs held over each step."""
-    from scipy.integrate import solve_ivp
-
-    P = EhaParams().kernel()
-    y = np.array(EhaParams().initial_state())
-    out = [y]
-    for k in range(n_steps):
-        w, d = omega_profile(k * h), load_profile(k * h)
-
-        def f(t, s):
-            return K.rhs(s[0], s[1], s[2], s[3], w, d, P)
-
-        def jac(t, s):
-            J = K.jac(s[0], s[1], s[2], s[3], w, d, P)
-            return np.array([[0.0, 1.0, 0.0, 0.0], J[0:4], J[4:8], J[8:12]])
-
-        y = solve_ivp(f, (k * h, (k + 1) * h), y, method="Radau", jac=jac, rtol=1e-10,
-                      atol=[1e-14, 1e-14, 1e-6, 1e-6]).y[:, -1]
-        out.append(y)
-    return np.array(out)
-
-
 @pytest.mark.slow
-def test_fmu_matches_high_accuracy_solution_through_reversals(fmu):
-    h, n = 1e-3, 5000
+def test_fmu_matches_high_accuracy_solution_through_reversals(fmu, profile_inputs, profile_reference):
+    """5 s of steps, ramps and full-speed reversals vs Radau at rtol 1e-10 (inputs held per 1 ms)."""
+    h = 1e-3
     inst = Instance(fmu).init()
     got = [inst.get("x", "v", "p1", "p2")]
-    for k in range(n):
-        t = k * h
-        inst.set(omega=omega_profile(t), F_load=load_profile(t))
-        inst.fmu.doStep(t, h)
+    for k, (w, d) in enumerate(profile_inputs):
+        inst.set(omega=w, F_load=d)
+        inst.fmu.doStep(k * h, h)
         got.append(inst.get("x", "v", "p1", "p2"))
     inst.close()
     got = np.array(got)
-    ref = _reference_solution(n, h)
+    ref = profile_reference
     assert np.max(np.abs(got[:, 0] - ref[:, 0])) < 1e-7
     assert np.max(np.abs(got[:, 2:] - ref[:, 2:]) / np.abs(ref[:, 2:])) < 1e-4
 

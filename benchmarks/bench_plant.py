@@ -1,0 +1,267 @@
+"""Cost and accuracy of the plant core per communication step, side by side.
+
+    python benchmarks/bench_plant.py [--quick] [--reps N] [--duration T] [--fmu PATH]
+
+One run: the tests' 5 s input profile (steps, ramps, full-speed reversals, load steps)
+repeated to ``--duration`` seconds (20 s; 2 s with ``--quick``), communication step 1 ms,
+inputs held over each step. Variants:
+
+* ``core-python``: ``ehaplant.Plant`` with the plain-Python kernel (rtol 1e-6);
+* ``core-numba``: the same with the numba-compiled kernel (JIT compile timed apart);
+* ``lsoda-restart``: scipy ``solve_ivp(method="LSODA")`` restarted at every step with the
+  input held, the plant's tolerances (rtol 1e-6, atol = rtol × (1 mm, 1 mm/s, 0.1 MPa,
+  0.1 MPa)) and its analytic Jacobian;
+* ``fmu``: the EhaPlant FMU through fmpy's ``FMU2Slave`` (only if the FMU exists,
+  default ``fmus/dist/EhaPlant.fmu``).
+
+The variants run interleaved, once per round, ``--reps`` rounds (5; 3 with ``--quick``):
+cost per step is the median over the rounds (wall and process CPU time), ratios are
+medians of the per-round ratios, so a machine's changing load hits all variants alike.
+Each is checked against an rtol 1e-10 Radau solution on the same grid
+(max |x error|, max |p error| / max(|p|, 0.1 MPa)).
+Prints a table and writes ``benchmarks/results/plant.json``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+for entry in (ROOT, ROOT / "tests"):            # ehaplant (if not installed), tests/profiles.py
+    if str(entry) not in sys.path:
+        sys.path.insert(0, str(entry))
+
+import numpy as np  # noqa: E402
+from scipy.integrate import solve_ivp  # noqa: E402
+
+import profiles  # noqa: E402
+from ehaplant import DEFAULT_RTOL, EhaParams, Plant  # noqa: E402
+from ehaplant.kernel import compiled_kernel, python_kernel  # noqa: E402
+
+H = profiles.H_COMM
+DEFAULT_FMU = ROOT / "fmus" / "dist" / "EhaPlant.fmu"
+RESULTS = ROOT / "benchmarks" / "results" / "plant.json"
+
+
+def core_runner(kernel, inputs):
+    """One run of ``ehaplant.Plant`` with ``kernel`` over ``inputs``: the states on the grid."""
+    def run():
+        return profiles.run_plant(Plant(rtol=DEFAULT_RTOL, kernel=kernel), inputs, H)
+    return run
+
+
+def jit_compile_seconds():
+    """Time to build and compile the numba kernel (first calls of advance, rhs, friction)."""
+    t0 = time.perf_counter()
+    kernel = compiled_kernel()
+    if kernel is None:
+        return None, None
+    plant = Plant(kernel=kernel)
+    plant.step(0.0, H, 1.0, 0.0)
+    plant.outputs(1.0, 0.0)
+    return time.perf_counter() - t0, kernel
+
+
+def lsoda_runner(params, inputs, rtol=DEFAULT_RTOL):
+    """scipy LSODA restarted at every communication step, the plant's tolerances and Jacobian."""
+    P = params.kernel()
+    k = python_kernel
+    atol = [rtol * s for s in profiles.STATE_SCALE]
+
+    def f(_t, y, w, d):
+        return k.rhs(y[0], y[1], y[2], y[3], w, d, P)
+
+    def jac(_t, y, w, d):
+        J = k.jac(y[0], y[1], y[2], y[3], w, d, P)
+        return [[0.0, 1.0, 0.0, 0.0], J[0:4], J[4:8], J[8:12]]
+
+    def run():
+        out = np.empty((len(inputs) + 1, 4))
+        out[0] = y = params.initial_state()
+        for n, (w, d) in enumerate(inputs):
+            sol = solve_ivp(f, (n * H, (n + 1) * H), y, method="LSODA", rtol=rtol, atol=atol,
+                            jac=jac, args=(w, d))
+            if not sol.success:
+                raise RuntimeError(f"LSODA failed in step {n}: {sol.message}")
+            y = out[n + 1] = sol.y[:, -1]
+        return out
+    return run
+
+
+class bench_fmu:
+    """The EhaPlant FMU at ``path`` through fmpy's low-level ``FMU2Slave`` API.
+
+    Construction unzips and loads the FMU (not timed); each call of ``run()`` is one
+    timed run: instantiate, setupExperiment, set ``rtol`` (pythonfmu does not forward
+    the tolerance), enter/exit initialization, then per step setReal(omega, F_load),
+    doStep, getReal(x, v, p1, p2); terminate and free the instance. ``close()``
+    unloads the library and removes the unzipped files.
+    """
+
+    def __init__(self, path, inputs, rtol=DEFAULT_RTOL):
+        from fmpy import extract, read_model_description
+        from fmpy.fmi2 import FMU2Slave
+
+        md = read_model_description(str(path))
+        self.vr = {v.name: v.valueReference for v in md.modelVariables}
+        self.unzip = extract(str(path))
+        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=self.unzip,
+                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName="bench")
+        self.inputs, self.rtol = inputs, rtol
+
+    def run(self):
+        fmu, vr = self.fmu, self.vr
+        u_refs = [vr["omega"], vr["F_load"]]
+        y_refs = [vr["x"], vr["v"], vr["p1"], vr["p2"]]
+        fmu.instantiate()
+        fmu.setupExperiment(startTime=0.0, tolerance=self.rtol)
+        if "rtol" in vr:
+            fmu.setReal([vr["rtol"]], [self.rtol])
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        out = np.empty((len(self.inputs) + 1, 4))
+        out[0] = fmu.getReal(y_refs)
+        for n, (w, d) in enumerate(self.inputs):
+            fmu.setReal(u_refs, [w, d])
+            fmu.doStep(currentCommunicationPoint=n * H, communicationStepSize=H)
+            out[n + 1] = fmu.getReal(y_refs)
+        fmu.terminate()
+        fmu.freeInstance()
+        return out
+
+    def close(self):
+        import shutil
+
+        try:
+            self.fmu.freeLibrary()
+        finally:
+            shutil.rmtree(self.unzip, ignore_errors=True)
+
+
+def measure(runners, rounds):
+    """Time every runner once per round, interleaved, so that a machine's changing load
+    hits all variants alike (wall and process CPU time).
+
+    Returns {name: {"wall": [s...], "cpu": [s...], "states": last result}}.
+    """
+    out = {name: {"wall": [], "cpu": [], "states": None} for name in runners}
+    for _ in range(rounds):
+        for name, run in runners.items():
+            c0, t0 = time.process_time(), time.perf_counter()
+            states = run()
+            out[name]["wall"].append(time.perf_counter() - t0)
+            out[name]["cpu"].append(time.process_time() - c0)
+            out[name]["states"] = states
+    return out
+
+
+def _versions():
+    out = {"python": platform.python_version(), "machine": platform.machine(),
+           "platform": platform.platform(), "cpus": os.cpu_count()}
+    for name in ("numpy", "scipy", "numba", "fmpy"):
+        try:
+            out[name] = __import__(name).__version__
+        except ImportError:
+            out[name] = None
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="2 s run, fewer repetitions")
+    ap.add_argument("--duration", type=float, help="simulated seconds (default 20, quick 2)")
+    ap.add_argument("--reps", type=int, help="interleaved rounds, each variant once per round (default 5, quick 3)")
+    ap.add_argument("--fmu", type=Path, default=DEFAULT_FMU, help="EhaPlant FMU to measure if it exists")
+    ap.add_argument("--output", type=Path, default=RESULTS)
+    args = ap.parse_args(argv)
+
+    duration = args.duration or (2.0 if args.quick else 20.0)
+    reps = args.reps or (3 if args.quick else 5)
+    n = round(duration / H)
+    params = EhaParams()
+    inputs = profiles.held_inputs(n, H, profiles.omega_extended, profiles.load_extended)
+
+    print(f"plant benchmark: {duration:g} s at h = {H * 1e3:g} ms ({n} steps), rtol {DEFAULT_RTOL:g}, "
+          f"median of {reps} interleaved rounds", flush=True)
+    t0 = time.perf_counter()
+    reference = profiles.radau_reference(params, inputs, H)
+    ref_seconds = time.perf_counter() - t0
+    print(f"  reference (Radau rtol {profiles.REFERENCE_RTOL:g}, restarted per step): {ref_seconds:.1f} s", flush=True)
+
+    compile_s, nb = jit_compile_seconds()
+    runners = {"core-python": core_runner(python_kernel, inputs)}
+    if nb is not None:
+        runners["core-numba"] = core_runner(nb, inputs)
+    runners["lsoda-restart"] = lsoda_runner(params, inputs)
+    fmu = None
+    if args.fmu.exists():
+        fmu = bench_fmu(args.fmu, inputs)
+        runners["fmu"] = fmu.run
+    else:
+        print(f"  fmu: skipped, {args.fmu} does not exist")
+    try:
+        timed = measure(runners, reps)
+    finally:
+        if fmu is not None:
+            fmu.close()
+
+    rows = {}
+    for name, m in timed.items():
+        ex, ep = profiles.errors(m["states"], reference)
+        rows[name] = {"us_per_step": statistics.median(m["wall"]) / n * 1e6,
+                      "cpu_us_per_step": statistics.median(m["cpu"]) / n * 1e6,
+                      "wall_s": m["wall"], "cpu_s": m["cpu"],
+                      "max_x_error_m": ex, "max_p_rel_error": ep}
+    if nb is not None:
+        rows["core-numba"]["note"] = f"JIT compile {compile_s:.2f} s, excluded"
+    if fmu is not None:
+        rows["fmu"]["note"] = (f"{args.fmu.name} via fmpy FMU2Slave, "
+                               f"kernel EHA_KERNEL={os.environ.get('EHA_KERNEL', 'python')}")
+
+    # ratios of wall times within the same round, then the median over the rounds
+    ratios = {}
+    cores = [c for c in ("core-python", "core-numba") if c in rows]
+    for name in rows:
+        for core in cores:
+            if name == core or (name == "core-numba" and core == "core-python"):
+                continue
+            pairs = zip(timed[name]["wall"], timed[core]["wall"])
+            ratios[f"{name}/{core}"] = statistics.median(a / b for a, b in pairs)
+
+    print()
+    print(f"{'variant':<14s} {'us/step':>9s} {'cpu us/step':>12s} {'max |dx| [m]':>13s} {'max rel dp':>11s}  note")
+    for name, r in rows.items():
+        print(f"{name:<14s} {r['us_per_step']:9.1f} {r['cpu_us_per_step']:12.1f} {r['max_x_error_m']:13.2e} "
+              f"{r['max_p_rel_error']:11.2e}  {r.get('note', '')}")
+    print()
+    for name, value in ratios.items():
+        print(f"{name:<28s} {value:8.3g}")
+
+    result = {
+        "benchmark": "plant core per communication step",
+        "settings": {"duration_s": duration, "h_s": H, "steps": n, "rtol": DEFAULT_RTOL,
+                     "atol_scale": list(profiles.STATE_SCALE), "rounds": reps,
+                     "profile": "tests/profiles.py omega_profile/load_profile repeated every "
+                                f"{profiles.PROFILE_DURATION:g} s",
+                     "reference": f"scipy Radau rtol {profiles.REFERENCE_RTOL:g}, analytic Jacobian, "
+                                  "restarted every step",
+                     "reference_seconds": ref_seconds},
+        "numba_jit_compile_s": compile_s,
+        "variants": rows,
+        "ratios": ratios,
+        "environment": _versions(),
+    }
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    args.output.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"\nwritten {args.output}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,30 @@
+"""Fixtures shared by the plant tests."""
+from __future__ import annotations
+
+import pytest
+
+import profiles
+from ehaplant import EhaParams
+from ehaplant.kernel import compiled_kernel
+
+
+@pytest.fixture(scope="session")
+def numba_kernel():
+    """The numba-compiled plant kernel (compiled once per session); skips without numba."""
+    kernel = compiled_kernel()
+    if kernel is None:
+        pytest.skip("numba is not installed")
+    return kernel
+
+
+@pytest.fixture(scope="session")
+def profile_inputs():
+    """The 5 s test profile (steps, ramps, reversals, loads) held over 1 ms steps."""
+    n = round(profiles.PROFILE_DURATION / profiles.H_COMM)
+    return profiles.held_inputs(n, profiles.H_COMM)
+
+
+@pytest.fixture(scope="session")
+def profile_reference(profile_inputs):
+    """rtol 1e-10 Radau solution of the test profile on the 1 ms grid (about 35 s, once)."""
+    return profiles.radau_reference(EhaParams(), profile_inputs, profiles.H_COMM)
