@@ -3,8 +3,9 @@
 Every controller samples the nine inputs of :data:`CONTROLLER_INPUTS` at
 ``t_k``, computes its pump-speed command and holds it (and the gains in force)
 over ``[t_k, t_k + Ts]`` (spec sections 3 and 5). A subclass provides the
-parameter record, its outputs, ``_configure()`` (constants derived from the
-parameters), ``_reset_state()``, ``_initial_outputs()`` and ``update()``.
+parameter record, its outputs, ``_nominal_gains()``, ``_configure()``
+(constants derived from the parameters), ``_reset_state()`` and ``update()``;
+:class:`FuzzyScheduled` turns a controller into its fuzzy-scheduled variant.
 """
 from __future__ import annotations
 
@@ -16,8 +17,10 @@ from typing import Any
 from ehaplant.interface import Signal, check_finite, check_positive, param
 from ehaplant.params import EhaParams
 
-__all__ = ["CONTROLLER_INPUTS", "INPUT_NAMES", "ControllerParams", "NominalPlantParams", "NOMINAL_FIELDS",
-           "SampledController", "clamp"]
+from .fuzzy import make_scheduler
+
+__all__ = ["CONTROLLER_INPUTS", "INPUT_NAMES", "ControllerParams", "NominalPlantParams",
+           "NOMINAL_FIELDS", "SampledController", "FuzzyScheduled"]
 
 CONTROLLER_INPUTS: tuple[Signal, ...] = (
     Signal("yd", "m", "reference position"),
@@ -43,11 +46,6 @@ NOMINAL_FIELDS: tuple[str, ...] = (
     "rho", "p_cr", "P_acc", "A_pocv", "A_leak_v", "p_crack", "dp_open", "k_pilot", "dp_smooth",
     "P_relief", "dp_relief", "A_relief", "K_sp", "B_v", "F_C", "F_brk", "v_brk",
 )
-
-
-def clamp(value: float, limit: float) -> float:
-    """``value`` clipped to ``[-limit, limit]``."""
-    return -limit if value < -limit else limit if value > limit else value
 
 
 def _nominal(name: str) -> Any:
@@ -145,14 +143,23 @@ class SampledController:
         self.reset()
 
     # -- to provide in subclasses ------------------------------------------------
+    def _nominal_gains(self) -> tuple[float, float, float]:
+        """The gains held before the first sample (and used throughout if not scheduled)."""
+        raise NotImplementedError
+
     def _configure(self) -> None:
-        """Derive the per-sample constants from ``self.params``."""
+        """Derive the per-sample constants from ``self.params`` (extend in subclasses)."""
+        self._gains = self._nominal_gains()
 
     def _reset_state(self) -> None:
         raise NotImplementedError
 
     def _initial_outputs(self) -> tuple[float, ...]:
-        raise NotImplementedError
+        return (0.0, *self._gains)
+
+    def _schedule(self, e: float, de: float) -> tuple[float, float, float]:
+        """The three gains in force at a sample with error ``e`` and error rate ``de``."""
+        return self._gains
 
     def update(self, t: float, *inputs: float) -> float:
         """One sample at ``t``: advance the state, set the held outputs, return omega."""
@@ -193,9 +200,10 @@ class SampledController:
         if len(inputs) != len(self.INPUTS):
             raise ValueError(f"{self.NAME}.step takes {len(self.INPUTS)} inputs "
                              f"({', '.join(INPUT_NAMES)}), got {len(inputs)}")
-        for name, value in zip(INPUT_NAMES, inputs):
-            if not math.isfinite(value):
-                raise ValueError(f"{self.NAME}: input {name} must be finite, got {value!r}")
+        if not math.isfinite(sum(inputs)):  # NaN or inf in any input (or an overflowing sum)
+            for name, value in zip(INPUT_NAMES, inputs):
+                if not math.isfinite(value):
+                    raise ValueError(f"{self.NAME}: input {name} must be finite, got {value!r}")
         self.update(t, *inputs)
         held = self._held
         Ts = self._Ts
@@ -207,3 +215,26 @@ class SampledController:
     def outputs(self, *inputs: float) -> tuple[float, ...]:
         """The held outputs, in ``OUTPUTS`` order (the inputs are not needed)."""
         return self._held
+
+
+class FuzzyScheduled:
+    """Mixin placed before a controller class: its three gains re-scheduled at every sample.
+
+    The controller's ``_schedule(e, de)`` hook is answered by the fuzzy tuner
+    built from the parameter record's ``<gain>_min``, ``<gain>_max``,
+    ``e_max``, ``de_max`` and ``rules`` for the names in ``GAINS``; before the
+    first sample the gains are the ``_min`` values (the all-VS output).
+    """
+
+    GAINS: tuple[str, str, str] = ("", "", "")
+
+    def _nominal_gains(self) -> tuple[float, float, float]:
+        p = self.params
+        return tuple(float(getattr(p, g + "_min")) for g in self.GAINS)
+
+    def _configure(self) -> None:
+        super()._configure()
+        self.scheduler = make_scheduler(self.params, self.GAINS)
+
+    def _schedule(self, e: float, de: float) -> tuple[float, float, float]:
+        return self.scheduler.gains3(e, de)

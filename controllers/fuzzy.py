@@ -65,7 +65,7 @@ def membership(z: float) -> tuple[int, float, float]:
     f = (z - _Z0) / _DZ
     if f <= 0.0:
         return 0, 1.0, 0.0
-    if f >= _N - 2:
+    if f >= _N - 1:
         return _N - 2, 0.0, 1.0
     i = int(f)
     f -= i
@@ -90,7 +90,8 @@ def parse_table(table: str | Sequence[Sequence[str]], n_outputs: int | None = No
     """Parse a 5 x 5 rule table into ``cells[i][j] = (label_out1, label_out2, ...)``.
 
     ``table`` is either a sequence of five rows of five cell strings, or text:
-    one row per line, cells separated by spaces or ``|`` (so a Markdown table
+    one row per line (or rows separated by ``;``, for one-line string
+    parameters), cells separated by spaces or ``|`` (so a Markdown table
     pastes as is; ``|---|`` lines are skipped). Text may carry a header line
     ``VS S M B VB`` (optionally led by a corner token such as ``e\\de``) and
     each row may be led by its row label, which must then be the expected one.
@@ -99,13 +100,13 @@ def parse_table(table: str | Sequence[Sequence[str]], n_outputs: int | None = No
     Raises ``ValueError`` naming the row, the cell and what is wrong.
     """
     if isinstance(table, str):
-        lines = [ln for ln in table.splitlines() if ln.strip()]
+        lines = [ln for ln in table.replace(";", "\n").splitlines() if ln.strip()]
         lines = [ln for ln in lines if set(ln.strip()) - set("|-: ")]
         rows = [_tokens(ln) for ln in lines]
-        if len(rows) == _N + 1:
+        if len(rows) == _N + 1 and not any("/" in tok for tok in rows[0]):
             header = rows.pop(0)
-            if len(header) == _N + 1 and header[0] not in LABELS:
-                header = header[1:]
+            if len(header) > _N:               # a corner such as "e\de" or "e \ de"
+                header = header[-_N:]
             if tuple(header) != LABELS:
                 raise ValueError(f"rule table: header must be {' '.join(LABELS)} "
                                  f"(|de| columns), got {' '.join(header)!r}")
@@ -123,7 +124,8 @@ def parse_table(table: str | Sequence[Sequence[str]], n_outputs: int | None = No
                                  f"got {row!r}")
             rows.append(list(row))
     else:
-        raise ValueError(f"rule table must be text or a sequence of rows, got {type(table).__name__}")
+        raise ValueError(f"rule table must be text or a sequence of rows, "
+                         f"got {type(table).__name__}")
     if len(rows) != _N:
         raise ValueError(f"rule table has {len(rows)} rows, expected {_N} (|e| = VS..VB)")
     cells = []
@@ -270,7 +272,8 @@ class FuzzyScheduler:
 
     def to_dict(self) -> dict[str, Any]:
         return {"table": self.table.text(), "outputs": list(self.outputs), "e_max": self.e_max,
-                "de_max": self.de_max, "ranges": {n: list(r) for n, r in zip(self.outputs, self.ranges)},
+                "de_max": self.de_max,
+                "ranges": {n: list(r) for n, r in zip(self.outputs, self.ranges)},
                 "singletons": dict(self.table.singletons)}
 
     def _fire(self, e: float, de: float) -> tuple:
@@ -279,7 +282,7 @@ class FuzzyScheduler:
         f = (abs(e) * self._inv_e - _Z0) / _DZ
         if f <= 0.0:
             i, fe = 0, 0.0
-        elif f >= 3.0:
+        elif f >= 4.0:
             i, fe = 3, 1.0
         else:
             i = int(f)
@@ -287,7 +290,7 @@ class FuzzyScheduler:
         f = (abs(de) * self._inv_de - _Z0) / _DZ
         if f <= 0.0:
             j, fd = 0, 0.0
-        elif f >= 3.0:
+        elif f >= 4.0:
             j, fd = 3, 1.0
         else:
             j = int(f)

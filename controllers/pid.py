@@ -29,16 +29,20 @@ _GAIN_UNITS = "; gains in the PID's unit convention: error in mm, command in V (
 
 @dataclass(frozen=True)
 class PidParams(ControllerParams):
-    """PID gains (paper section 3.1), derivative filter bandwidth, Ts, omega_max."""
+    """PID gains (paper section 3.1), derivative filter bandwidth, Ts, omega_max.
 
-    Kp: float = param(PID_GAINS[0], "1", "proportional gain [V/mm]")
-    Ki: float = param(PID_GAINS[1], "1", "integral gain [V/(mm·s)]")
-    Kd: float = param(PID_GAINS[2], "1", "derivative gain [V·s/mm]")
+    The gains are ``Kp_nom``, ``Ki_nom``, ``Kd_nom``: the controller reports the gains in
+    force as outputs ``Kp``, ``Ki``, ``Kd``, and an FMU's variable names must be unique.
+    """
+
+    Kp_nom: float = param(PID_GAINS[0], "1", "proportional gain [V/mm] (output Kp)")
+    Ki_nom: float = param(PID_GAINS[1], "1", "integral gain [V/(mm·s)] (output Ki)")
+    Kd_nom: float = param(PID_GAINS[2], "1", "derivative gain [V·s/mm] (output Kd)")
     N: float = param(100.0, "1/s", "derivative filter bandwidth (backward Euler)")
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        check_nonnegative(self, "Kp", "Ki", "Kd")
+        check_nonnegative(self, "Kp_nom", "Ki_nom", "Kd_nom")
         check_positive(self, "N")
 
 
@@ -52,7 +56,7 @@ class PID(SampledController):
     """The paper's PID with filtered derivative and clamping anti-windup.
 
     ``update`` computes one sample; the gains used at a sample come from
-    ``_schedule(e, de)`` (constant here, fuzzy-scheduled in ``FuzzyPID``).
+    ``_schedule(e [mm], de [mm/s])`` (constant here, fuzzy-scheduled in ``FuzzyPID``).
     """
 
     NAME = "PidController"
@@ -65,13 +69,12 @@ class PID(SampledController):
     )
 
     def _nominal_gains(self) -> tuple[float, float, float]:
-        """The gains held before the first sample (and used throughout by the plain PID)."""
         p = self.params
-        return float(p.Kp), float(p.Ki), float(p.Kd)
+        return float(p.Kp_nom), float(p.Ki_nom), float(p.Kd_nom)
 
     def _configure(self) -> None:
+        super()._configure()
         p = self.params
-        self._gains = self._nominal_gains()
         # (Ts, N, 1 + N·Ts, omega_max)
         self._c = (float(p.Ts), float(p.N), 1.0 + p.N * p.Ts, float(p.omega_max))
 
@@ -80,13 +83,6 @@ class PID(SampledController):
         self._e_prev = 0.0
         self._I = 0.0
         self._D = 0.0
-
-    def _initial_outputs(self) -> tuple[float, ...]:
-        return (0.0, *self._gains)
-
-    def _schedule(self, e: float, de: float) -> tuple[float, float, float]:
-        """(Kp, Ki, Kd) in force at a sample with error ``e`` [mm] and rate ``de`` [mm/s]."""
-        return self._gains
 
     def update(self, t: float, yd: float, yd_dot: float, yd_ddot: float, yd_dddot: float,
                x: float, v: float, a: float, p1: float, p2: float) -> float:

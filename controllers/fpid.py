@@ -1,0 +1,54 @@
+"""Fuzzy PID: the PID of ``pid.py`` with Kp, Ki, Kd scheduled by Table 1 (spec section 3).
+
+At every sample the gains come from the fuzzy scheduler on ``(e_k [mm],
+de_k [mm/s])`` — the PID's own error and unfiltered error rate — with
+universes ``e_max = 0.05 mm``, ``de_max = 1 mm/s`` and ranges ``K_min`` = the
+PID gains, ``K_max`` = 1.5 × them; everything else is the PID.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ehaplant.interface import check_nonnegative, check_positive, param
+
+from .base import ControllerParams, FuzzyScheduled
+from .fuzzy import TABLE_FPID, check_schedule_params
+from .pid import PID, PID_GAINS, _gain_outputs
+
+__all__ = ["FuzzyPID", "FpidParams"]
+
+_GAINS = ("Kp", "Ki", "Kd")
+
+
+@dataclass(frozen=True)
+class FpidParams(ControllerParams):
+    """Gain ranges, fuzzy universes and rule table of the FPID, plus N, Ts, omega_max."""
+
+    Kp_min: float = param(PID_GAINS[0], "1", "proportional gain at scheduler output 0 [V/mm]")
+    Kp_max: float = param(1.5 * PID_GAINS[0], "1", "proportional gain at scheduler output 1 [V/mm]")
+    Ki_min: float = param(PID_GAINS[1], "1", "integral gain at scheduler output 0 [V/(mm·s)]")
+    Ki_max: float = param(1.5 * PID_GAINS[1], "1", "integral gain at scheduler output 1 [V/(mm·s)]")
+    Kd_min: float = param(PID_GAINS[2], "1", "derivative gain at scheduler output 0 [V·s/mm]")
+    Kd_max: float = param(1.5 * PID_GAINS[2], "1", "derivative gain at scheduler output 1 [V·s/mm]")
+    N: float = param(100.0, "1/s", "derivative filter bandwidth (backward Euler)")
+    e_max: float = param(0.05, "1", "fuzzy universe of |e| [mm]: |e| >= e_max is fully VB")
+    de_max: float = param(1.0, "1", "fuzzy universe of |de| [mm/s]: |de| >= de_max is fully VB")
+    rules: str = param(TABLE_FPID, "", "rule table in the paper's notation, cells kp/ki/kd "
+                       "(rows |e| = VS..VB, columns |de| = VS..VB)", kind="string")
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check_nonnegative(self, "Kp_min", "Ki_min", "Kd_min")
+        check_positive(self, "N")
+        check_schedule_params(self, _GAINS)
+
+
+class FuzzyPID(FuzzyScheduled, PID):
+    """PID whose gains (Kp, Ki, Kd) are re-scheduled at every sample from (e, de)."""
+
+    NAME = "FuzzyPidController"
+    DESCRIPTION = ("Fuzzy PID position controller of the EHA: the PID with Kp, Ki, Kd scheduled "
+                   "at every sample by a 25-rule Sugeno tuner on |e| and |de| (paper Table 1)")
+    Params = FpidParams
+    GAINS = _GAINS
+    OUTPUTS = (PID.OUTPUTS[0], *_gain_outputs(_GAINS, ("yd", "x")))
