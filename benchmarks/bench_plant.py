@@ -119,7 +119,9 @@ class bench_fmu:
         fmu, vr = self.fmu, self.vr
         u_refs = [vr["omega"], vr["F_load"]]
         y_refs = [vr["x"], vr["v"], vr["p1"], vr["p2"]]
-        fmu.instantiate()
+        from scenarios.master import shared_callbacks
+
+        fmu.instantiate(callbacks=shared_callbacks())
         fmu.setupExperiment(startTime=0.0, tolerance=self.rtol)
         if "rtol" in vr:
             fmu.setReal([vr["rtol"]], [self.rtol])
@@ -132,16 +134,13 @@ class bench_fmu:
             fmu.doStep(currentCommunicationPoint=n * H, communicationStepSize=H)
             out[n + 1] = fmu.getReal(y_refs)
         fmu.terminate()
-        fmu.freeInstance()
+        fmu.fmi2FreeInstance(fmu.component)  # no dlclose: see scenarios.master.shared_callbacks
         return out
 
     def close(self):
         import shutil
 
-        try:
-            self.fmu.freeLibrary()
-        finally:
-            shutil.rmtree(self.unzip, ignore_errors=True)
+        shutil.rmtree(self.unzip, ignore_errors=True)
 
 
 def measure(runners, rounds):

@@ -1,0 +1,230 @@
+"""Compatibility packages: one FMU with its reference result, in the FMI cross-check form.
+
+The FMI community cross-checks an FMU (modelica/fmi-cross-check) with a
+folder holding the FMU and::
+
+    <Model>_ref.csv   reference result: "time" and every Real output, one row per
+                      communication point t_k = start + k·step, k = 0…N (row 0: after
+                      initialization)
+    <Model>_in.csv    only if the FMU has inputs: "time" and every input; the value of
+                      row k is set before the do-step from t_k (held over the step)
+    <Model>_ref.opt   StartTime, StopTime, StepSize, RelTol
+    ReadMe.md         what the package is, the semantics above, and the tools (with
+                      versions) it was run in
+
+The FMU runs with its default parameters, as the cross-check rules require
+(an importing tool sets nothing but the inputs). :func:`make_compat_package`
+runs the FMU standalone on fmpy's ``FMU2Slave``, writes the files, then
+re-runs the FMU from the ``_in.csv`` it wrote and checks that the
+``_ref.csv`` is reproduced bit for bit before listing the run in the ReadMe.
+CSV numbers are written with ``repr`` (shortest round-trip form), so a
+re-read value is the same double.
+"""
+from __future__ import annotations
+
+import csv
+import hashlib
+import math
+import os
+import platform
+import shutil
+from pathlib import Path
+from typing import Iterable, Mapping, Sequence
+
+import numpy as np
+
+from .ssp import Experiment, FmuInterface, fmu_interface
+
+__all__ = ["make_compat_package", "run_fmu", "read_csv_table", "write_csv_table", "CompatError"]
+
+
+class CompatError(ValueError):
+    """The FMU, its inputs or the experiment cannot make a compatibility package."""
+
+
+def write_csv_table(path: Path, names: Sequence[str], time: np.ndarray, columns: Sequence[np.ndarray]) -> None:
+    """A cross-check CSV: quoted header, comma-separated, numbers in shortest round-trip form."""
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f, quoting=csv.QUOTE_NONE, lineterminator="\n")
+        f.write(",".join(f'"{n}"' for n in ("time", *names)) + "\n")
+        for k in range(len(time)):
+            w.writerow([repr(float(time[k]))] + [repr(float(c[k])) for c in columns])
+
+
+def read_csv_table(path: Path) -> tuple[list[str], np.ndarray]:
+    """(column names, rows × columns array) of a cross-check CSV; the first column is time."""
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    names = [n.strip().strip('"') for n in rows[0]]
+    data = np.array([[float(x) for x in r] for r in rows[1:] if r], dtype=float)
+    return names, data.reshape(-1, len(names))
+
+
+def _fmpy_version() -> str:
+    from importlib.metadata import version
+
+    return version("fmpy")
+
+
+def run_fmu(fmu: Path, experiment: Experiment, inputs: Mapping[str, np.ndarray] | None = None,
+            outputs: Sequence[str] | None = None, rel_tol: float = 1e-6,
+            iface: FmuInterface | None = None) -> tuple[list[str], np.ndarray]:
+    """Run one FMU alone: inputs of row k set before the do-step from t_k; outputs at every t_k.
+
+    Returns (output names, (N+1) × len(names) array). The grid is computed,
+    ``t_k = start + k·step``. Raises :class:`CompatError` on any FMI failure.
+    """
+    from fmpy import extract
+    from fmpy.fmi2 import FMU2Slave
+
+
+    fmu = Path(fmu)
+    iface = iface or fmu_interface(fmu)
+    n = experiment.n_steps
+    ins = {k: np.asarray(v, dtype=float) for k, v in (inputs or {}).items()}
+    out_names = list(outputs) if outputs is not None else [
+        v.name for v in iface.variables.values() if v.causality == "output" and v.type == "Real"]
+    vr = {k: v.valueReference for k, v in iface.variables.items()}
+    in_vrs = [vr[k] for k in ins]
+    in_rows = np.stack([ins[k] for k in ins], axis=1) if ins else np.empty((n + 1, 0))
+    out_vrs = [vr[k] for k in out_names]
+    unzip = extract(str(fmu))
+    try:
+        slave = FMU2Slave(guid=iface.guid, unzipDirectory=unzip, modelIdentifier=iface.model_name,
+                          instanceName=iface.model_name)
+        result = np.empty((n + 1, len(out_names)))
+        try:
+            from .master import shared_callbacks
+
+            slave.instantiate(callbacks=shared_callbacks())
+            slave.setupExperiment(tolerance=rel_tol, startTime=experiment.start)
+            slave.enterInitializationMode()
+            if in_vrs:
+                slave.setReal(in_vrs, list(in_rows[0]))
+            slave.exitInitializationMode()
+            result[0] = slave.getReal(out_vrs)
+            h = experiment.step
+            for k in range(n):
+                if in_vrs:
+                    slave.setReal(in_vrs, list(in_rows[k]))
+                slave.doStep(currentCommunicationPoint=experiment.time(k), communicationStepSize=h)
+                result[k + 1] = slave.getReal(out_vrs)
+            slave.terminate()
+        except Exception as exc:  # fmpy raises on any status worse than warning
+            raise CompatError(f"{fmu}: running the FMU failed: {exc}") from exc
+        finally:
+            try:
+                slave.fmi2FreeInstance(slave.component)  # no dlclose: see shared_callbacks
+            except Exception:  # noqa: BLE001 - already failed; keep the first error
+                pass
+    finally:
+        shutil.rmtree(unzip, ignore_errors=True)
+    return out_names, result
+
+
+def _check_inputs(iface: FmuInterface, experiment: Experiment,
+                  inputs: Mapping[str, Sequence[float]] | None) -> dict[str, np.ndarray]:
+    declared = [v.name for v in iface.variables.values() if v.causality == "input"]
+    inputs = dict(inputs or {})
+    problems = []
+    for name in inputs:
+        if name not in declared:
+            problems.append(f"{iface.path.name} has no input {name!r} (inputs: {', '.join(declared) or 'none'})")
+    missing = [n for n in declared if n not in inputs]
+    if missing:
+        problems.append(f"no values given for the input(s) {', '.join(missing)} of {iface.path.name}")
+    non_real = [n for n in declared if iface.variables[n].type != "Real"]
+    if non_real:
+        problems.append(f"only Real inputs are supported, not {', '.join(non_real)}")
+    out = {}
+    for name in declared:
+        if name not in inputs:
+            continue
+        arr = np.asarray(inputs[name], dtype=float)
+        if arr.shape != (experiment.n_steps + 1,):
+            problems.append(f"input {name}: {arr.shape[0] if arr.ndim else 'a scalar'} values given, "
+                            f"need {experiment.n_steps + 1} (one per communication point t_0…t_N)")
+        elif not np.all(np.isfinite(arr)):
+            problems.append(f"input {name}: values must be finite")
+        out[name] = arr
+    if problems:
+        raise CompatError("; ".join(problems))
+    return out
+
+
+def make_compat_package(fmu_path: os.PathLike | str, out_dir: os.PathLike | str, *,
+                        experiment: Experiment, inputs: Mapping[str, Sequence[float]] | None = None,
+                        rel_tol: float = 1e-6, description: str = "",
+                        also_run_in: Iterable[str] = ()) -> Path:
+    """Write the cross-check package of one FMU into ``out_dir/<Model>/``; return that folder.
+
+    ``inputs`` maps every input of the FMU to its values at t_0…t_N (held
+    over each step). ``also_run_in`` adds lines to the ReadMe's list of tools
+    (for runs made elsewhere, e.g. the closed loop in libcosim); this
+    function itself lists only the runs it made.
+    """
+    fmu_path = Path(fmu_path)
+    iface = fmu_interface(fmu_path)
+    model = iface.model_name
+    ins = _check_inputs(iface, experiment, inputs)
+    if not (rel_tol > 0 and math.isfinite(rel_tol)):
+        raise CompatError(f"rel_tol must be positive, got {rel_tol!r}")
+    pkg = Path(out_dir) / model
+    if pkg.exists():
+        shutil.rmtree(pkg)
+    pkg.mkdir(parents=True)
+    shutil.copyfile(fmu_path, pkg / f"{model}.fmu")
+    n = experiment.n_steps
+    time = np.array([experiment.time(k) for k in range(n + 1)])
+    names, ref = run_fmu(fmu_path, experiment, ins, rel_tol=rel_tol, iface=iface)
+    if ins:
+        write_csv_table(pkg / f"{model}_in.csv", list(ins), time, [ins[k] for k in ins])
+    write_csv_table(pkg / f"{model}_ref.csv", names, time, [ref[:, j] for j in range(len(names))])
+    (pkg / f"{model}_ref.opt").write_text(
+        f"StartTime, {experiment.start!r}\nStopTime, {experiment.stop!r}\n"
+        f"StepSize, {experiment.step!r}\nRelTol, {rel_tol!r}\n")
+
+    # re-run from the files just written, as an importing tool would
+    rerun_inputs = None
+    if ins:
+        in_names, in_data = read_csv_table(pkg / f"{model}_in.csv")
+        rerun_inputs = {nm: in_data[:, j] for j, nm in enumerate(in_names) if nm != "time"}
+    _, again = run_fmu(pkg / f"{model}.fmu", experiment, rerun_inputs, names, rel_tol, iface)
+    ref_names, ref_data = read_csv_table(pkg / f"{model}_ref.csv")
+    if not np.array_equal(again, ref_data[:, 1:]):
+        worst = float(np.max(np.abs(again - ref_data[:, 1:])))
+        raise CompatError(f"{model}: re-running from {model}_in.csv does not reproduce "
+                          f"{model}_ref.csv (max difference {worst!r})")
+    digest = hashlib.sha256(fmu_path.read_bytes()).hexdigest()
+    tools = [f"- fmpy {_fmpy_version()} (`fmpy.fmi2.FMU2Slave`, the standalone runner "
+             f"`scenarios.compat.run_fmu`), Python {platform.python_version()}, "
+             f"{platform.system()} {platform.machine()}: reference run, and a re-run from "
+             f"`{model}_in.csv` that reproduces `{model}_ref.csv` bit for bit"]
+    tools += [f"- {line}" for line in also_run_in]
+    in_text = (f"`{model}_in.csv` holds every input ({', '.join(ins)}); the value in row k is set "
+               f"before the do-step from t_k and held over [t_k, t_k+1]."
+               if ins else "The FMU has no inputs, so there is no `_in.csv`.")
+    (pkg / "ReadMe.md").write_text(f"""# {model}: FMI 2.0 co-simulation compatibility package
+
+{description or iface.path.name}
+
+- FMU: `{model}.fmu`, GUID `{iface.guid}`, SHA-256 `{digest}`
+- Experiment (`{model}_ref.opt`): start {experiment.start!r} s, stop {experiment.stop!r} s,
+  communication step {experiment.step!r} s, relative tolerance {rel_tol!r}
+  (passed to `fmi2SetupExperiment`)
+- Parameters: the FMU's defaults (nothing but the inputs is set).
+
+`{model}_ref.csv` holds the outputs at every communication point t_k = start + k·step
+(row 0: after `fmi2ExitInitializationMode`; row k: after the do-step ending at t_k).
+{in_text}
+
+The FMU embeds CPython (PythonFMU): a native (non-Python) importing tool must make the
+Python shared library resolvable, e.g.
+`LD_PRELOAD=$(python3 -c 'import sysconfig,os;print(os.path.join(sysconfig.get_config_var("LIBDIR"),sysconfig.get_config_var("LDLIBRARY")))')`;
+see `docs/interop.md` of the project.
+
+## Tools it was run in
+
+{chr(10).join(tools)}
+""")
+    return pkg

@@ -1,0 +1,259 @@
+"""The study's summary: summary.json and the human-readable tables (terminal and Markdown).
+
+``summary.json`` (written atomically)::
+
+    {"scenario": ..., "description": ...,
+     "cases": {"sine-FLFC": {"controller": "FLFC", "signal": "sine",
+                             "factors": {...}, "status": "ok" | "failed",
+                             "error": null | "...", "csv": "sine-FLFC.csv",
+                             "metrics": {"max_abs_error_m": ..., ...},
+                             "wall_time_s": ..., "real_time_factor": ...}, ...},
+     "eta_pct": {"FPID-PID": ..., "LFC-PID": ..., "FLFC-PID": ..., "FLFC-LFC": ...},
+     "comparison": {"factor": ..., "metric": ..., "where": {...}},
+     "published": {"source": ..., "metric": ..., "values": {...}, "eta_pct": {...}},
+     "metadata": {"project_version": ..., "fmu_guids": {...}, "scenario_file": ...,
+                  "scenario_sha256": ..., "master": ..., "wall_time_s": ...,
+                  "simulated_time_s": ..., "real_time_factor": ..., ...}}
+
+Metrics are SI (m, s, Pa) and percentages; a metric that does not exist
+(never settled, a failed case) is ``null``. The real-time factor is simulated
+seconds per wall-clock second.
+"""
+from __future__ import annotations
+
+import math
+import platform
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .loader import Scenario
+from .metrics import compare_eta
+
+__all__ = ["CaseOutcome", "build_summary", "format_tables", "project_version"]
+
+
+@dataclass
+class CaseOutcome:
+    """What the runner knows about one case once it is done (or has failed)."""
+
+    name: str
+    factors: dict[str, str]
+    status: str                                 # "ok" | "failed"
+    csv: str | None = None
+    metrics: dict[str, float] = field(default_factory=dict)
+    error: str | None = None
+    wall_time_s: float = 0.0
+    simulated_time_s: float = 0.0
+    guids: dict[str, str] = field(default_factory=dict)
+    models: dict[str, str] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+    window: tuple[float, float] | None = None      # the metrics' time window, if any
+
+    @property
+    def real_time_factor(self) -> float:
+        return self.simulated_time_s / self.wall_time_s if self.wall_time_s > 0 else math.nan
+
+
+def project_version() -> str:
+    """The installed distribution's version, else pyproject.toml's."""
+    try:
+        from importlib.metadata import version
+        return version("eha-cosim")
+    except Exception:
+        pass
+    try:
+        import tomllib
+        root = Path(__file__).resolve().parent.parent
+        with open(root / "pyproject.toml", "rb") as f:
+            return tomllib.load(f)["project"]["version"]
+    except Exception:
+        return "unknown"
+
+
+def _eta(scenario: Scenario, outcomes: dict[str, CaseOutcome]) -> dict[str, float]:
+    cmp = scenario.compare
+    if cmp is None:
+        return {}
+    by_level = {}
+    for o in outcomes.values():
+        if o.status == "ok" and all(o.factors.get(f) == lv for f, lv in cmp.where.items()):
+            by_level[o.factors[cmp.factor]] = o.metrics
+    return compare_eta(by_level, cmp.metric, cmp.pairs)
+
+
+def build_summary(scenario: Scenario, outcomes: dict[str, CaseOutcome], *, master: str,
+                  wall_time_s: float, out_dir: Path | None = None) -> dict[str, Any]:
+    """The summary.json content of a study run."""
+    import fmpy
+    import numpy
+    cases = {}
+    guids: dict[str, str] = {}
+    for o in outcomes.values():
+        entry: dict[str, Any] = {}
+        for f in ("controller", "signal"):
+            if f in o.factors:
+                entry[f] = o.factors[f]
+        entry.update({"factors": dict(o.factors), "status": o.status, "error": o.error,
+                      "csv": o.csv, "metrics": dict(o.metrics),
+                      "metrics_window_s": list(o.window) if o.window else None,
+                      "wall_time_s": o.wall_time_s,
+                      "simulated_time_s": o.simulated_time_s,
+                      "real_time_factor": o.real_time_factor})
+        if o.warnings:
+            entry["warnings"] = o.warnings[:50]
+        cases[o.name] = entry
+        for comp, guid in o.guids.items():
+            guids.setdefault(o.models.get(comp, comp), guid)
+    sim = sum(o.simulated_time_s for o in outcomes.values() if o.status == "ok")
+    summary: dict[str, Any] = {
+        "scenario": scenario.name,
+        "description": scenario.description,
+        "cases": cases,
+        "eta_pct": _eta(scenario, outcomes),
+    }
+    if scenario.compare is not None:
+        c = scenario.compare
+        summary["comparison"] = {"factor": c.factor, "metric": c.metric, "where": c.where,
+                                 "pairs": [f"{a}-{b}" for a, b in c.pairs]}
+    if scenario.published is not None:
+        p = scenario.published
+        summary["published"] = {"source": p.source, "metric": p.metric, "values": p.values,
+                                "eta_pct": p.eta_pct}
+    summary["metadata"] = {
+        "project_version": project_version(),
+        "fmu_guids": dict(sorted(guids.items())),
+        "scenario_file": str(scenario.path),
+        "scenario_sha256": scenario.sha256,
+        "master": master,
+        "cases_ok": sum(o.status == "ok" for o in outcomes.values()),
+        "cases_failed": sorted(o.name for o in outcomes.values() if o.status != "ok"),
+        "wall_time_s": wall_time_s,
+        "simulated_time_s": sim,
+        "real_time_factor": sim / wall_time_s if wall_time_s > 0 else None,
+        "python": platform.python_version(),
+        "fmpy": getattr(fmpy, "__version__", "?"),
+        "numpy": numpy.__version__,
+        "platform": platform.platform(),
+    }
+    return summary
+
+
+# ----------------------------------------------------------------------------- tables
+
+def _fmt(v: Any, scale: float = 1.0, digits: int = 4) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "–"
+    x = v * scale
+    if x == 0:
+        return "0"
+    if abs(x) >= 1e5 or abs(x) < 1e-3:
+        return f"{x:.{digits - 1}e}"
+    return f"{x:.{digits}g}"
+
+
+def _table(header: list[str], rows: list[list[str]], markdown: bool) -> str:
+    if markdown:
+        def cells(r):
+            return "| " + " | ".join(c.replace("|", "\\|") for c in r) + " |"
+        lines = [cells(header),
+                 "|" + "|".join("---:" if i else "---" for i in range(len(header))) + "|"]
+        lines += [cells(r) for r in rows]
+        return "\n".join(lines)
+    widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h)
+              for i, h in enumerate(header)]
+    fmt = "  ".join(("{:<%d}" if i == 0 else "{:>%d}") % w for i, w in enumerate(widths))
+    lines = [fmt.format(*header), "  ".join("-" * w for w in widths)]
+    lines += [fmt.format(*r) for r in rows]
+    return "\n".join(lines)
+
+
+def format_tables(summary: dict[str, Any], markdown: bool = False) -> str:
+    """This plant's errors and η beside the published ones, step figures, run status."""
+    cases = summary["cases"]
+    parts = []
+    title = f"Scenario {summary['scenario']}"
+    parts.append(("# " if markdown else "") + title)
+    if summary.get("description"):
+        parts.append(summary["description"])
+    cmp = summary.get("comparison")
+    pub = summary.get("published") or {}
+    if cmp:
+        where = ", ".join(f"{k} = {v}" for k, v in cmp["where"].items())
+        metric = cmp["metric"]
+        sel = {c["factors"][cmp["factor"]]: (name, c) for name, c in cases.items()
+               if all(c["factors"].get(k) == v for k, v in cmp["where"].items())}
+        header = [cmp["factor"], "max |e| [mm]", "RMS e [mm]"]
+        if pub.get("values"):
+            header.append("paper max |e| [mm]")
+        rows = []
+        for level, (name, c) in sel.items():
+            m = c["metrics"]
+            row = [level, _fmt(m.get("max_abs_error_m"), 1e3), _fmt(m.get("rms_error_m"), 1e3)]
+            if pub.get("values"):
+                row.append(_fmt(pub["values"].get(level), 1e3))
+            if c["status"] != "ok":
+                row[1] = row[2] = "failed"
+            rows.append(row)
+        windows = {tuple(c.get("metrics_window_s") or ()) for _, c in sel.values()}
+        span = (f"over t in [{min(windows)[0]:g}, {min(windows)[1]:g}] s"
+                if len(windows) == 1 and () not in windows else "over the whole run")
+        parts.append(("## " if markdown else "") + f"Tracking errors ({where}; errors {span}; "
+                     f"η from {metric})")
+        parts.append(_table(header, rows, markdown))
+        eta = summary.get("eta_pct", {})
+        if eta:
+            header = ["η", "this plant [%]"]
+            peta = pub.get("eta_pct", {})
+            if peta:
+                header += ["paper [%]", "difference [pp]"]
+            rows = []
+            for pair, v in eta.items():
+                row = [f"η {pair}", _fmt(v, digits=4)]
+                if peta:
+                    pv = peta.get(pair)
+                    row += [_fmt(pv, digits=5),
+                            _fmt(v - pv, digits=3) if pv is not None and v is not None
+                            and math.isfinite(v) else "–"]
+                rows.append(row)
+            parts.append(("## " if markdown else "") + "Performance ratios η = (1 − e_a/e_b)·100 %")
+            parts.append(_table(header, rows, markdown))
+        if pub.get("source"):
+            parts.append(f"Paper: {pub['source']}.")
+    steps = {n: c for n, c in cases.items() if "overshoot_pct" in c["metrics"]}
+    if steps:
+        header = ["case", "overshoot [%]", "rise [ms]", "settling 2% [ms]", "ss error [µm]",
+                  "p max [MPa]", "p min [MPa]"]
+        rows = []
+        for n, c in steps.items():
+            m = c["metrics"]
+            rows.append([n, _fmt(m.get("overshoot_pct"), digits=3),
+                         _fmt(m.get("rise_time_s"), 1e3, 3), _fmt(m.get("settling_time_s"), 1e3, 3),
+                         _fmt(m.get("steady_state_error_m"), 1e6, 3),
+                         _fmt(m.get("p_max_Pa"), 1e-6, 3), _fmt(m.get("p_min_Pa"), 1e-6, 3)])
+        parts.append(("## " if markdown else "") + "Step responses")
+        parts.append(_table(header, rows, markdown))
+    others = {n: c for n, c in cases.items() if n not in steps and c["status"] == "ok"}
+    if others and not cmp:
+        header = ["case", "max |e| [mm]", "RMS e [mm]", "p max [MPa]", "p min [MPa]"]
+        rows = [[n, _fmt(c["metrics"].get("max_abs_error_m"), 1e3),
+                 _fmt(c["metrics"].get("rms_error_m"), 1e3),
+                 _fmt(c["metrics"].get("p_max_Pa"), 1e-6, 3),
+                 _fmt(c["metrics"].get("p_min_Pa"), 1e-6, 3)] for n, c in others.items()]
+        parts.append(("## " if markdown else "") + "Tracking")
+        parts.append(_table(header, rows, markdown))
+    md = summary["metadata"]
+    header = ["case", "status", "wall [s]", "real-time factor"]
+    rows = [[n, c["status"], _fmt(c["wall_time_s"], digits=3),
+             _fmt(c["real_time_factor"], digits=3)] for n, c in cases.items()]
+    parts.append(("## " if markdown else "") + f"Runs (master: {md['master']})")
+    parts.append(_table(header, rows, markdown))
+    failed = [(n, c["error"]) for n, c in cases.items() if c["status"] != "ok"]
+    for n, err in failed:
+        first = (err or "").splitlines()[0] if err else ""
+        parts.append(f"FAILED {n}: {first}")
+    parts.append(f"Total wall time {_fmt(md['wall_time_s'], digits=3)} s, "
+                 f"{_fmt(md['simulated_time_s'], digits=4)} s simulated "
+                 f"(real-time factor {_fmt(md['real_time_factor'], digits=3)}); "
+                 f"project {md['project_version']}, scenario sha256 {md['scenario_sha256'][:12]}…")
+    return "\n\n".join(parts) + "\n"

@@ -1,0 +1,972 @@
+"""SSP 1.0 export and import of a connected system of FMUs, on a small neutral data model.
+
+The data model (:class:`System` of :class:`Component`, :class:`Connection`,
+:class:`Experiment`, and the Gauss–Seidel ``order``) knows nothing of the
+project's scenario files; the scenario runner converts its cases to it and
+back. :func:`export_ssp` writes a ``.ssp`` archive and :func:`read_ssp`
+reads one back (``eha run`` on an ``.ssp``).
+
+The archive (SSP 1.0, valid against the schemas in ``scenarios/schemas``)::
+
+    SystemStructure.ssd          components, connectors (with units), connections,
+                                 units, default experiment, annotations
+    resources/<Model>.fmu        the FMUs, each stored once
+    resources/<Component>.ssv    the component's parameter set, bound in the SSD
+
+Element prefixes are exactly ``ssd``, ``ssc``, ``ssv`` (and ``osp``):
+libcosim and Ecos match the prefixed names literally, not the namespaces.
+
+Timing semantics (SSP 1.0 has no notion of a master algorithm)
+--------------------------------------------------------------
+The communication step, the algorithm, the Gauss–Seidel order and each
+component's communication interval are written twice into the
+``DefaultExperiment``:
+
+- an annotation of type ``com.opensimulationplatform`` with
+  ``osp:Algorithm/osp:FixedStepAlgorithm baseStepSize`` (libcosim reads it; a
+  component that steps every n-th point also gets an ``osp:StepSizeHint``);
+- an annotation of type :data:`ANNOTATION_TYPE` holding an ``eha:Master``
+  element (namespace :data:`EHA_NS`)::
+
+      <eha:Master algorithm="gauss-seidel" stepSize="0.001">
+        <eha:Step component="Controller" every="1" sampleTime="0.001"/>
+        <eha:Step component="Plant" every="1"/>
+        <eha:Step component="Reference" every="1"/>
+      </eha:Master>
+
+  The ``eha:Step`` elements are the Gauss–Seidel order: at each
+  communication point t_k each component reads its inputs just before its own
+  do-step. ``sampleTime`` records a sampled (discrete) component's sample
+  time; the documented choice is that its communication interval
+  (``every × stepSize``) is an integer multiple of it (here: equal), so that
+  any fixed-step tool holds its command exactly over its sample period.
+
+A tool that cannot reproduce the order (libcosim, Ecos, ``fmpy.ssp`` all step
+Jacobi-style) runs the same system with one extra communication step of delay
+in the controller → plant path; see ``docs/interop.md``.
+"""
+from __future__ import annotations
+
+import math
+import os
+import re
+import shutil
+import tempfile
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path, PurePosixPath
+from typing import Any, Iterable, Mapping
+from xml.etree import ElementTree as ET
+
+from .archive import ArchiveError, check_archive, read_member, safe_extract
+
+__all__ = ["Parameter", "Component", "Connection", "Experiment", "System", "SspError",
+           "FmuInterface", "FmuVariable", "fmu_interface", "check_system",
+           "export_ssp", "read_ssp", "validate_ssp", "export_osp", "validate_osp",
+           "SCHEMA_DIR", "NS", "EHA_NS", "ANNOTATION_TYPE", "OSP_ANNOTATION_TYPE",
+           "FMI_TYPES", "PARAMETER_TYPES", "ALGORITHMS"]
+
+SCHEMA_DIR = Path(__file__).resolve().parent / "schemas"
+
+NS = {
+    "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
+    "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
+    "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
+    "ssm": "http://ssp-standard.org/SSP1/SystemStructureParameterMapping",
+    "ssb": "http://ssp-standard.org/SSP1/SystemStructureSignalDictionary",
+    "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations",
+}
+#: namespace and annotation type of this project's master annotation
+EHA_NS = "urn:eha-cosim:ssp:master:1"
+ANNOTATION_TYPE = "org.eha-cosim.master"
+OSP_ANNOTATION_TYPE = "com.opensimulationplatform"
+OSP_SYSTEM_NS = "http://opensimulationplatform.com/MSMI/OSPSystemStructure"
+
+FMI_TYPES = ("Real", "Integer", "Boolean", "String", "Enumeration")
+#: the FMI types a start value can have here (Enumeration values would need item names in SSV)
+PARAMETER_TYPES = ("Real", "Integer", "Boolean", "String")
+ALGORITHMS = ("gauss-seidel", "jacobi")
+SSD_NAME = "SystemStructure.ssd"
+FMU_MIME = "application/x-fmu-sharedlibrary"
+SSV_MIME = "application/x-ssp-parameter-set"
+_DATE = (1980, 1, 1, 0, 0, 0)
+_NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+_BASE_UNITS = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
+
+for _p, _u in NS.items():
+    ET.register_namespace(_p, _u)
+ET.register_namespace("eha", EHA_NS)
+
+
+def _q(prefix: str, tag: str) -> str:
+    return f"{{{NS[prefix]}}}{tag}"
+
+
+def _eha(tag: str) -> str:
+    return f"{{{EHA_NS}}}{tag}"
+
+
+class SspError(ValueError):
+    """A system, an SSP archive or its FMUs have problems; ``problems`` lists each one."""
+
+    def __init__(self, problems: Iterable[str]):
+        self.problems = list(problems)
+        n = len(self.problems)
+        head = f"{n} problem{'s' if n != 1 else ''}:" if n != 1 else ""
+        text = self.problems[0] if n == 1 else "\n".join([head] + ["  " + p for p in self.problems])
+        super().__init__(text)
+
+
+# ============================================================================ data model
+
+@dataclass(frozen=True)
+class Parameter:
+    """A start value set before initialization: a parameter or an unconnected input."""
+
+    name: str
+    value: Any
+    type: str = "Real"          # FMI type: Real | Integer | Boolean | String
+
+    def __post_init__(self) -> None:
+        if self.type not in PARAMETER_TYPES:
+            raise ValueError(f"parameter {self.name!r}: type must be one of "
+                             f"{', '.join(PARAMETER_TYPES)}, got {self.type!r}")
+        v = self.value
+        ok = {"Real": isinstance(v, (int, float)) and not isinstance(v, bool),
+              "Integer": isinstance(v, int) and not isinstance(v, bool),
+              "Boolean": isinstance(v, bool),
+              "String": isinstance(v, str)}[self.type]
+        if not ok:
+            raise ValueError(f"parameter {self.name!r}: value {v!r} is not of FMI type {self.type}")
+        if self.type == "Real":
+            if not math.isfinite(v):
+                raise ValueError(f"parameter {self.name!r}: value must be finite, got {v!r}")
+            object.__setattr__(self, "value", float(v))
+
+
+@dataclass(frozen=True)
+class Component:
+    """One FMU instance of the system.
+
+    ``every``: the component steps only at every n-th communication point
+    (over n steps). ``sample_time``: the sample time of a sampled component,
+    if known (documentation in the export; checked to divide its interval).
+    """
+
+    name: str
+    fmu: Path
+    parameters: tuple[Parameter, ...] = ()
+    every: int = 1
+    sample_time: float | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "fmu", Path(self.fmu))
+        object.__setattr__(self, "parameters", tuple(self.parameters))
+        if not _NAME_RE.match(self.name):
+            raise ValueError(f"component name {self.name!r} must be an identifier")
+        if not (isinstance(self.every, int) and not isinstance(self.every, bool) and self.every >= 1):
+            raise ValueError(f"component {self.name}: every must be an integer >= 1, got {self.every!r}")
+        if self.sample_time is not None and not (self.sample_time > 0 and math.isfinite(self.sample_time)):
+            raise ValueError(f"component {self.name}: sample_time must be positive, got {self.sample_time!r}")
+        names = [p.name for p in self.parameters]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise ValueError(f"component {self.name}: parameter(s) given twice: {', '.join(dup)}")
+
+    def parameter(self, name: str) -> Parameter | None:
+        return next((p for p in self.parameters if p.name == name), None)
+
+
+@dataclass(frozen=True)
+class Connection:
+    """Output ``src.src_var`` drives input ``dst.dst_var``."""
+
+    src: str
+    src_var: str
+    dst: str
+    dst_var: str
+
+    @classmethod
+    def parse(cls, text: str) -> "Connection":
+        """From ``"comp.var -> comp.var"``."""
+        m = re.match(r"^\s*([^\s.]+)\.(\S+)\s*->\s*([^\s.]+)\.(\S+)\s*$", text)
+        if not m:
+            raise ValueError(f"connection {text!r} is not of the form 'comp.var -> comp.var'")
+        return cls(*m.groups())
+
+    def __str__(self) -> str:
+        return f"{self.src}.{self.src_var} -> {self.dst}.{self.dst_var}"
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """The communication grid ``t_k = start + k·step``, k = 0…n_steps."""
+
+    start: float
+    stop: float
+    step: float
+
+    def __post_init__(self) -> None:
+        for k in ("start", "stop", "step"):
+            v = getattr(self, k)
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)):
+                raise ValueError(f"experiment {k} must be a finite number, got {v!r}")
+            object.__setattr__(self, k, float(v))
+        if not self.step > 0:
+            raise ValueError(f"experiment step must be positive, got {self.step!r}")
+        if not self.stop > self.start:
+            raise ValueError(f"experiment stop ({self.stop}) must be after start ({self.start})")
+        n = (self.stop - self.start) / self.step
+        if abs(n - round(n)) > 1e-9 * max(1.0, n):
+            raise ValueError(f"experiment: (stop - start) = {self.stop - self.start} is not a whole "
+                             f"number of steps of {self.step}")
+
+    @property
+    def n_steps(self) -> int:
+        return int(round((self.stop - self.start) / self.step))
+
+    def time(self, k: int) -> float:
+        return self.start + k * self.step
+
+
+@dataclass(frozen=True)
+class System:
+    """A connected system of FMUs with its experiment and master algorithm.
+
+    ``order`` is the Gauss–Seidel order (every component exactly once); with
+    ``algorithm="jacobi"`` it is kept but does not change the result.
+    """
+
+    name: str
+    components: tuple[Component, ...]
+    connections: tuple[Connection, ...]
+    experiment: Experiment
+    order: tuple[str, ...] = ()
+    algorithm: str = "gauss-seidel"
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "components", tuple(self.components))
+        object.__setattr__(self, "connections", tuple(self.connections))
+        object.__setattr__(self, "order", tuple(self.order) or tuple(c.name for c in self.components))
+        problems = []
+        if not re.match(r"^[A-Za-z0-9_][A-Za-z0-9_.+-]*$", self.name):
+            problems.append(f"system name {self.name!r}: use letters, digits and _ . + - only")
+        names = [c.name for c in self.components]
+        if not names:
+            problems.append("the system has no components")
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            problems.append(f"component name(s) used twice: {', '.join(dup)}")
+        if sorted(self.order) != sorted(set(names)) or len(self.order) != len(set(self.order)):
+            problems.append(f"order {list(self.order)} must name every component exactly once "
+                            f"(components: {names})")
+        if self.algorithm not in ALGORITHMS:
+            problems.append(f"algorithm must be one of {', '.join(ALGORITHMS)}, got {self.algorithm!r}")
+        seen: dict[tuple[str, str], Connection] = {}
+        for c in self.connections:
+            for comp in (c.src, c.dst):
+                if comp not in names:
+                    problems.append(f"connection {c}: no component named {comp!r}")
+            key = (c.dst, c.dst_var)
+            if key in seen:
+                problems.append(f"input {c.dst}.{c.dst_var} is driven twice ({seen[key]} and {c})")
+            seen[key] = c
+        h = self.experiment.step
+        for comp in self.components:
+            if comp.sample_time is not None:
+                ratio = comp.every * h / comp.sample_time
+                if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
+                    problems.append(f"component {comp.name}: its communication interval "
+                                    f"{comp.every * h!r} s is not a multiple of its sample time "
+                                    f"{comp.sample_time!r} s")
+        if problems:
+            raise SspError([f"system {self.name}: {p}" for p in problems])
+
+    def component(self, name: str) -> Component:
+        for c in self.components:
+            if c.name == name:
+                return c
+        raise KeyError(f"system {self.name}: no component named {name!r}")
+
+
+# ============================================================================ FMU interface
+
+@dataclass(frozen=True)
+class FmuVariable:
+    name: str
+    valueReference: int
+    type: str
+    causality: str
+    variability: str
+    unit: str | None = None
+    start: Any = None
+
+
+@dataclass(frozen=True)
+class FmuInterface:
+    """What the export and the import need from one FMU's ``modelDescription.xml``."""
+
+    path: Path
+    model_name: str
+    guid: str
+    variables: dict[str, FmuVariable]
+    units: dict[str, dict[str, float]]      # name -> BaseUnit attributes (exponents, factor, offset)
+    default_step: float | None = None
+
+    def ports(self) -> list[FmuVariable]:
+        """The inputs and outputs, in model-description order."""
+        return [v for v in self.variables.values() if v.causality in ("input", "output")]
+
+
+def fmu_interface(path: os.PathLike | str) -> FmuInterface:
+    """Read and check the FMI 2.0 co-simulation interface of the FMU archive ``path``."""
+    path = Path(path)
+    try:
+        data = read_member(path, "modelDescription.xml")
+    except ArchiveError as exc:
+        raise SspError([str(exc)]) from None
+    try:
+        root = ET.fromstring(data)
+    except ET.ParseError as exc:
+        raise SspError([f"{path}: entry 'modelDescription.xml': not well-formed XML ({exc})"]) from None
+    where = f"{path}: entry 'modelDescription.xml'"
+    problems = []
+    if root.tag != "fmiModelDescription" or root.get("fmiVersion") != "2.0":
+        raise SspError([f"{where}: not an FMI 2.0 model description"])
+    if root.find("CoSimulation") is None:
+        problems.append(f"{where}: the FMU does not support co-simulation")
+    units: dict[str, dict[str, float]] = {}
+    for u in root.findall("UnitDefinitions/Unit"):
+        base = u.find("BaseUnit")
+        units[u.get("name")] = {k: float(v) for k, v in (base.attrib.items() if base is not None else ())}
+    declared = {}
+    for t in root.findall("TypeDefinitions/SimpleType"):
+        for child in t:
+            declared[t.get("name")] = child.get("unit")
+    variables: dict[str, FmuVariable] = {}
+    for sv in root.findall("ModelVariables/ScalarVariable"):
+        name = sv.get("name")
+        typ = next((c for c in sv if c.tag in FMI_TYPES), None)
+        if typ is None:
+            problems.append(f"{where}: variable {name!r} has no type element")
+            continue
+        if name in variables:
+            problems.append(f"{where}: variable name {name!r} is not unique")
+            continue
+        unit = typ.get("unit") or declared.get(typ.get("declaredType"))
+        try:
+            vr = int(sv.get("valueReference"))
+        except (TypeError, ValueError):
+            problems.append(f"{where}: variable {name!r} has no valid valueReference")
+            continue
+        variables[name] = FmuVariable(name, vr, typ.tag, sv.get("causality", "local"),
+                                      sv.get("variability", "continuous"), unit, typ.get("start"))
+    if problems:
+        raise SspError(problems)
+    de = root.find("DefaultExperiment")
+    step = float(de.get("stepSize")) if de is not None and de.get("stepSize") else None
+    return FmuInterface(path, root.get("modelName", ""), root.get("guid", ""), variables, units, step)
+
+
+def check_system(system: System) -> dict[str, FmuInterface]:
+    """Check the system against its FMUs' model descriptions; return each component's interface.
+
+    Raises :class:`SspError` listing every problem: a missing FMU, an unknown
+    variable, a connection from a non-output or into a non-input, a type or
+    unit mismatch, a parameter of the wrong type or causality.
+    """
+    problems: list[str] = []
+    ifaces: dict[str, FmuInterface] = {}
+    for comp in system.components:
+        if not comp.fmu.is_file():
+            problems.append(f"component {comp.name}: FMU {comp.fmu} does not exist")
+            continue
+        try:
+            ifaces[comp.name] = fmu_interface(comp.fmu)
+        except SspError as exc:
+            problems += [f"component {comp.name}: {p}" for p in exc.problems]
+    for comp in system.components:
+        iface = ifaces.get(comp.name)
+        if iface is None:
+            continue
+        for p in comp.parameters:
+            v = iface.variables.get(p.name)
+            if v is None:
+                problems.append(f"component {comp.name}: {comp.fmu.name} has no variable {p.name!r}")
+            elif v.causality not in ("parameter", "input"):
+                problems.append(f"component {comp.name}: {p.name} is a(n) {v.causality}, not a "
+                                f"parameter or input")
+            elif v.type != p.type:
+                problems.append(f"component {comp.name}: {p.name} is {v.type} in {comp.fmu.name}, "
+                                f"the value given is {p.type}")
+    for c in system.connections:
+        a, b = ifaces.get(c.src), ifaces.get(c.dst)
+        if a is None or b is None:
+            continue
+        va, vb = a.variables.get(c.src_var), b.variables.get(c.dst_var)
+        if va is None:
+            problems.append(f"connection {c}: {a.path.name} has no variable {c.src_var!r}")
+        elif va.causality != "output":
+            problems.append(f"connection {c}: {c.src}.{c.src_var} is not an output ({va.causality})")
+        if vb is None:
+            problems.append(f"connection {c}: {b.path.name} has no variable {c.dst_var!r}")
+        elif vb.causality != "input":
+            problems.append(f"connection {c}: {c.dst}.{c.dst_var} is not an input ({vb.causality})")
+        if va is not None and vb is not None:
+            if va.type != vb.type:
+                problems.append(f"connection {c}: type {va.type} -> {vb.type}")
+            elif va.unit and vb.unit and va.unit != vb.unit:
+                problems.append(f"connection {c}: unit {va.unit} -> {vb.unit} (no conversion is done)")
+    if problems:
+        raise SspError([f"system {system.name}: {p}" for p in problems])
+    return ifaces
+
+
+# ============================================================================ export
+
+def _num(x: float) -> str:
+    return repr(float(x))
+
+
+def _value_text(p: Parameter) -> str:
+    if p.type == "Boolean":
+        return "true" if p.value else "false"
+    if p.type == "Real":
+        return _num(p.value)
+    return str(p.value)
+
+
+def _unit_element(parent: ET.Element, name: str, base: Mapping[str, float]) -> None:
+    unit = ET.SubElement(parent, _q("ssc", "Unit"), {"name": name})
+    attrs = {}
+    for k in _BASE_UNITS:
+        if base.get(k):
+            attrs[k] = str(int(base[k]))
+    if base.get("factor", 1.0) != 1.0:
+        attrs["factor"] = _num(base["factor"])
+    if base.get("offset", 0.0) != 0.0:
+        attrs["offset"] = _num(base["offset"])
+    ET.SubElement(unit, _q("ssc", "BaseUnit"), attrs)
+
+
+def _collect_units(ifaces: Iterable[FmuInterface], used: Iterable[str]) -> tuple[dict, list[str]]:
+    defs: dict[str, dict[str, float]] = {}
+    problems = []
+    for iface in ifaces:
+        for name, base in iface.units.items():
+            if name in defs and defs[name] != base:
+                problems.append(f"unit {name!r} is defined differently by two FMUs ({iface.path.name})")
+            defs.setdefault(name, base)
+    return {u: defs[u] for u in sorted(set(used)) if u in defs}, problems
+
+
+def _xml_bytes(root: ET.Element, **kwargs) -> bytes:
+    ET.indent(root, space="  ")
+    return ET.tostring(root, encoding="UTF-8", xml_declaration=True, **kwargs) + b"\n"
+
+
+def _resource_names(system: System) -> dict[Path, str]:
+    """FMU file -> its entry under resources/ (each file once, names unique)."""
+    out: dict[Path, str] = {}
+    used: set[str] = set()
+    for comp in system.components:
+        key = comp.fmu.resolve()
+        if key in out:
+            continue
+        name = comp.fmu.name
+        if name.lower() in used:
+            name = f"{comp.name}_{name}"
+        used.add(name.lower())
+        out[key] = f"resources/{name}"
+    return out
+
+
+def _ssv(system: System, comp: Component, iface: FmuInterface) -> bytes:
+    root = ET.Element(_q("ssv", "ParameterSet"), {"version": "1.0", "name": system.name})
+    params = ET.SubElement(root, _q("ssv", "Parameters"))
+    units_used = []
+    for p in comp.parameters:
+        el = ET.SubElement(params, _q("ssv", "Parameter"), {"name": p.name})
+        attrs = {"value": _value_text(p)}
+        unit = iface.variables[p.name].unit
+        if p.type == "Real" and unit and unit in iface.units:
+            attrs["unit"] = unit
+            units_used.append(unit)
+        ET.SubElement(el, _q("ssv", p.type), attrs)
+    if units_used:
+        units = ET.SubElement(root, _q("ssv", "Units"))
+        for u in sorted(set(units_used)):
+            _unit_element(units, u, iface.units[u])
+    return _xml_bytes(root)
+
+
+def _ssd(system: System, ifaces: dict[str, FmuInterface], resources: dict[Path, str]) -> bytes:
+    exp = system.experiment
+    root = ET.Element(_q("ssd", "SystemStructureDescription"), {
+        "version": "1.0", "name": system.name, "generationTool": "eha-cosim (scenarios.ssp)"})
+    sys_el = ET.SubElement(root, _q("ssd", "System"), {"name": system.name})
+    if system.description:
+        sys_el.set("description", system.description)
+    elements = ET.SubElement(sys_el, _q("ssd", "Elements"))
+    used_units = []
+    for comp in system.components:
+        iface = ifaces[comp.name]
+        el = ET.SubElement(elements, _q("ssd", "Component"), {
+            "name": comp.name, "type": FMU_MIME, "source": resources[comp.fmu.resolve()]})
+        # Connectors: every output, and the inputs that are connected. An unconnected input
+        # keeps its start value or is set by the parameter set; listing it as a connector
+        # would let fmpy.ssp 0.3.32 wire it to the source of the input listed before it
+        # (its get_connections reuses the previous match when an input has no connection).
+        wired = {c.dst_var for c in system.connections if c.dst == comp.name}
+        ports = [v for v in iface.ports() if v.causality == "output" or v.name in wired]
+        if ports:
+            conns = ET.SubElement(el, _q("ssd", "Connectors"))
+            for v in ports:
+                c = ET.SubElement(conns, _q("ssd", "Connector"), {"name": v.name, "kind": v.causality})
+                if v.type == "Enumeration":
+                    continue  # would need an Enumerations definition; the FMU's type applies
+                attrs = {}
+                if v.type == "Real" and v.unit and v.unit in iface.units:
+                    attrs["unit"] = v.unit
+                    used_units.append(v.unit)
+                ET.SubElement(c, _q("ssc", v.type), attrs)
+        if comp.parameters:
+            pbs = ET.SubElement(el, _q("ssd", "ParameterBindings"))
+            ET.SubElement(pbs, _q("ssd", "ParameterBinding"), {
+                "type": SSV_MIME, "source": f"resources/{comp.name}.ssv"})
+        if comp.every > 1:
+            anns = ET.SubElement(el, _q("ssd", "Annotations"))
+            ann = ET.SubElement(anns, _q("ssc", "Annotation"), {"type": OSP_ANNOTATION_TYPE})
+            ET.SubElement(ann, _q("osp", "StepSizeHint"), {"value": _num(comp.every * exp.step)})
+    if system.connections:
+        conns = ET.SubElement(sys_el, _q("ssd", "Connections"))
+        for c in system.connections:
+            ET.SubElement(conns, _q("ssd", "Connection"), {
+                "startElement": c.src, "startConnector": c.src_var,
+                "endElement": c.dst, "endConnector": c.dst_var})
+    units, problems = _collect_units(ifaces.values(), used_units)
+    if problems:
+        raise SspError([f"system {system.name}: {p}" for p in problems])
+    if units:
+        u_el = ET.SubElement(root, _q("ssd", "Units"))
+        for name, base in units.items():
+            _unit_element(u_el, name, base)
+    de = ET.SubElement(root, _q("ssd", "DefaultExperiment"), {
+        "startTime": _num(exp.start), "stopTime": _num(exp.stop)})
+    anns = ET.SubElement(de, _q("ssd", "Annotations"))
+    osp = ET.SubElement(anns, _q("ssc", "Annotation"), {"type": OSP_ANNOTATION_TYPE})
+    alg = ET.SubElement(osp, _q("osp", "Algorithm"))
+    ET.SubElement(alg, _q("osp", "FixedStepAlgorithm"), {"baseStepSize": _num(exp.step)})
+    eha = ET.SubElement(anns, _q("ssc", "Annotation"), {"type": ANNOTATION_TYPE})
+    master = ET.SubElement(eha, _eha("Master"), {"algorithm": system.algorithm,
+                                                 "stepSize": _num(exp.step)})
+    by_name = {c.name: c for c in system.components}
+    for name in system.order:
+        comp = by_name[name]
+        attrs = {"component": name, "every": str(comp.every)}
+        if comp.sample_time is not None:
+            attrs["sampleTime"] = _num(comp.sample_time)
+        ET.SubElement(master, _eha("Step"), attrs)
+    return _xml_bytes(root)
+
+
+def _write_zip(dest: Path, entries: dict[str, bytes | Path]) -> None:
+    tmp = dest.with_name(dest.name + ".part")
+    try:
+        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
+            for name in sorted(entries):
+                info = zipfile.ZipInfo(name, date_time=_DATE)
+                info.compress_type = zipfile.ZIP_DEFLATED
+                info.external_attr = 0o644 << 16
+                data = entries[name]
+                z.writestr(info, data.read_bytes() if isinstance(data, Path) else data)
+        os.replace(tmp, dest)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def export_ssp(system: System, out_path: os.PathLike | str) -> Path:
+    """Write ``system`` as the SSP 1.0 archive ``out_path`` (a ``.ssp`` file); return its path.
+
+    The system is checked against its FMUs first (:func:`check_system`);
+    nothing is written if it has problems. The archive is reproducible
+    (sorted entries, fixed dates).
+    """
+    out_path = Path(out_path)
+    if out_path.suffix.lower() != ".ssp":
+        raise ValueError(f"{out_path}: an SSP archive must have the extension .ssp")
+    ifaces = check_system(system)
+    resources = _resource_names(system)
+    entries: dict[str, bytes | Path] = {SSD_NAME: _ssd(system, ifaces, resources)}
+    for comp in system.components:
+        entries[resources[comp.fmu.resolve()]] = comp.fmu
+        if comp.parameters:
+            entries[f"resources/{comp.name}.ssv"] = _ssv(system, comp, ifaces[comp.name])
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    _write_zip(out_path, entries)
+    return out_path
+
+
+# ============================================================================ validation
+
+def _schema(name: str):
+    try:
+        import xmlschema
+    except ImportError as exc:  # pragma: no cover - a test dependency
+        raise ImportError("validating against the XSDs needs the 'xmlschema' package "
+                          "(pip install xmlschema)") from exc
+    return xmlschema.XMLSchema(str(SCHEMA_DIR / name))
+
+
+def validate_ssp(path: os.PathLike | str) -> list[str]:
+    """Problems found validating the archive's SSD and SSV files against the SSP 1.0 XSDs ([] = valid)."""
+    path = Path(path)
+    ssd = _schema("SystemStructureDescription.xsd")
+    ssv = _schema("SystemStructureParameterValues.xsd")
+    problems = []
+    names = [i.filename for i in check_archive(path)]
+    if SSD_NAME not in names:
+        return [f"{path}: no entry {SSD_NAME!r}"]
+    for name in names:
+        schema = ssd if name.endswith(".ssd") else ssv if name.endswith(".ssv") else None
+        if schema is None:
+            continue
+        doc = read_member(path, name)
+        for err in schema.iter_errors(doc.decode("utf-8")):
+            problems.append(f"{path}: entry {name!r}: {err.reason} (at {err.path})")
+    return problems
+
+
+def validate_osp(path: os.PathLike | str) -> list[str]:
+    """Problems found validating an ``OspSystemStructure.xml`` against libcosim's XSD ([] = valid)."""
+    schema = _schema("OspSystemStructure.xsd")
+    return [f"{path}: {e.reason} (at {e.path})" for e in schema.iter_errors(str(path))]
+
+
+# ============================================================================ import
+
+def _relative_entry(source: str) -> str | None:
+    """The archive entry a relative ``source`` URI names, or None if it leaves the archive."""
+    if not source or "\\" in source or source.startswith("/") or re.match(r"^[A-Za-z][A-Za-z0-9+.-]*:", source):
+        return None
+    parts = PurePosixPath(source).parts
+    if any(p == ".." for p in parts):
+        return None
+    return str(PurePosixPath(*parts))
+
+
+def _parse_value(text: str | None, typ: str) -> Any:
+    if text is None:
+        raise ValueError("no value attribute")
+    if typ == "Real":
+        v = float(text)
+        if not math.isfinite(v):
+            raise ValueError(f"value {text!r} is not finite")
+        return v
+    if typ == "Integer":
+        return int(text)
+    if typ == "Boolean":
+        if text.strip() in ("true", "1"):
+            return True
+        if text.strip() in ("false", "0"):
+            return False
+        raise ValueError(f"{text!r} is not a boolean")
+    return text
+
+
+def _parse_parameter_set(root: ET.Element, where: str, prefix: str, problems: list[str]) -> list[Parameter]:
+    out = []
+    if root.tag != _q("ssv", "ParameterSet"):
+        problems.append(f"{where}: not an ssv:ParameterSet")
+        return out
+    for p in root.findall("ssv:Parameters/ssv:Parameter", NS):
+        name = p.get("name") or ""
+        if prefix:
+            if not name.startswith(prefix):
+                continue
+            name = name[len(prefix):]
+        typ = next((c for c in p if c.tag in {_q("ssv", t) for t in FMI_TYPES + ("Binary",)}), None)
+        if typ is None:
+            problems.append(f"{where}: parameter {name!r} has no value element")
+            continue
+        tname = typ.tag.split("}")[1]
+        if tname not in PARAMETER_TYPES:
+            problems.append(f"{where}: parameter {name!r}: {tname} values are not supported")
+            continue
+        try:
+            out.append(Parameter(name, _parse_value(typ.get("value"), tname), tname))
+        except ValueError as exc:
+            problems.append(f"{where}: parameter {name!r}: {exc}")
+    return out
+
+
+def _master_annotation(de: ET.Element | None) -> tuple[ET.Element | None, float | None]:
+    if de is None:
+        return None, None
+    master, osp_step = None, None
+    for ann in de.findall("ssd:Annotations/ssc:Annotation", NS):
+        if ann.get("type") == ANNOTATION_TYPE:
+            master = ann.find(_eha("Master"))
+        elif ann.get("type") == OSP_ANNOTATION_TYPE:
+            fs = ann.find("osp:Algorithm/osp:FixedStepAlgorithm", NS)
+            if fs is not None and fs.get("baseStepSize"):
+                osp_step = float(fs.get("baseStepSize"))
+    return master, osp_step
+
+
+def read_ssp(path: os.PathLike | str, dest: os.PathLike | str | None = None, *,
+             step: float | None = None) -> System:
+    """Read the SSP archive ``path`` into a :class:`System`.
+
+    The archive is checked entry by entry and extracted into ``dest`` (default:
+    a new temporary folder); the components' FMU paths point into it. The SSD
+    is checked against every FMU's model description: a missing FMU, an
+    unknown connector or parameter, a wrong kind, type or unit raises
+    :class:`SspError` naming the archive and the entry. The step size comes
+    from the project's master annotation, else the OSP annotation, else
+    ``step``; the order from the annotation, else the order of the elements.
+    """
+    path = Path(path)
+    try:
+        names = {i.filename for i in check_archive(path)}
+    except ArchiveError as exc:
+        raise SspError([str(exc)]) from None
+    if SSD_NAME not in names:
+        raise SspError([f"{path}: entry {SSD_NAME!r}: missing (not an SSP archive)"])
+    dest = Path(tempfile.mkdtemp(prefix="eha-ssp-")) if dest is None else Path(dest)
+    try:
+        safe_extract(path, dest)
+    except ArchiveError as exc:
+        raise SspError([str(exc)]) from None
+    where = f"{path}: entry {SSD_NAME!r}"
+    try:
+        root = ET.parse(dest / SSD_NAME).getroot()
+    except ET.ParseError as exc:
+        raise SspError([f"{where}: not well-formed XML ({exc})"]) from None
+    if root.tag != _q("ssd", "SystemStructureDescription"):
+        raise SspError([f"{where}: the root element is not ssd:SystemStructureDescription"])
+    if not re.match(r"^1\.[0-9]+", root.get("version", "")):
+        raise SspError([f"{where}: SSP version {root.get('version')!r} is not supported (1.x)"])
+    sys_el = root.find("ssd:System", NS)
+    if sys_el is None:
+        raise SspError([f"{where}: no ssd:System"])
+    problems: list[str] = []
+    if sys_el.find("ssd:Elements/ssd:System", NS) is not None:
+        problems.append(f"{where}: nested systems are not supported")
+    if sys_el.find("ssd:Elements/ssd:SignalDictionaryReference", NS) is not None:
+        problems.append(f"{where}: signal dictionaries are not supported")
+    if sys_el.find("ssd:ParameterBindings", NS) is not None:
+        problems.append(f"{where}: system-level parameter bindings are not supported "
+                        f"(bind parameter sets to the components)")
+    parsed: list[tuple[str, Path, tuple[Parameter, ...]]] = []
+    connectors: dict[str, dict[str, tuple[str, str | None, str | None]]] = {}
+    ifaces: dict[str, FmuInterface] = {}
+    for el in sys_el.findall("ssd:Elements/ssd:Component", NS):
+        name = el.get("name", "")
+        cwhere = f"{where}: component {name!r}"
+        if el.get("type", FMU_MIME) != FMU_MIME:
+            problems.append(f"{cwhere}: type {el.get('type')!r} is not supported (only FMUs)")
+            continue
+        source = el.get("source", "")
+        entry = _relative_entry(source)
+        if entry is None:
+            problems.append(f"{cwhere}: source {source!r} is not a relative path inside the archive")
+            continue
+        if entry not in names:
+            problems.append(f"{path}: entry {entry!r}: missing (the FMU of component {name!r})")
+            continue
+        fmu = dest / entry
+        try:
+            iface = fmu_interface(fmu)          # checks the FMU archive's entries first
+        except SspError as exc:
+            problems += [f"{path}: entry {entry!r}: {d}" for d in exc.problems]
+            continue
+        ifaces[name] = iface
+        conns = {}
+        for c in el.findall("ssd:Connectors/ssd:Connector", NS):
+            cname, kind = c.get("name", ""), c.get("kind", "")
+            typ = next((t for t in c if t.tag in {_q("ssc", x) for x in FMI_TYPES + ("Binary",)}), None)
+            tname = typ.tag.split("}")[1] if typ is not None else None
+            unit = typ.get("unit") if typ is not None else None
+            conns[cname] = (kind, tname, unit)
+            var = iface.variables.get(cname)
+            if var is None:
+                problems.append(f"{cwhere}: connector {cname!r} is not a variable of {entry}")
+                continue
+            expected = {"input": "input", "output": "output", "parameter": "parameter",
+                        "calculatedParameter": "calculatedParameter"}.get(kind)
+            if kind not in ("inout", "unspecified") and expected != var.causality:
+                problems.append(f"{cwhere}: connector {cname!r} has kind {kind!r} but the FMU "
+                                f"variable's causality is {var.causality!r}")
+            if tname is not None and tname != var.type:
+                problems.append(f"{cwhere}: connector {cname!r} is {tname} but the FMU variable is "
+                                f"{var.type}")
+            if unit is not None and var.unit is not None and unit != var.unit:
+                problems.append(f"{cwhere}: connector {cname!r} has unit {unit!r} but the FMU "
+                                f"variable has {var.unit!r}")
+        connectors[name] = conns
+        params: list[Parameter] = []
+        for b in el.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS):
+            if b.find("ssd:ParameterMapping", NS) is not None:
+                problems.append(f"{cwhere}: parameter mappings are not supported")
+            if b.get("type", SSV_MIME) != SSV_MIME:
+                problems.append(f"{cwhere}: parameter binding type {b.get('type')!r} is not supported")
+                continue
+            prefix = b.get("prefix", "")
+            src = b.get("source")
+            if src is not None:
+                sentry = _relative_entry(src)
+                if b.get("sourceBase", "SSD") != "SSD" or sentry is None:
+                    problems.append(f"{cwhere}: parameter source {src!r} is not a path inside the archive")
+                    continue
+                if sentry not in names:
+                    problems.append(f"{path}: entry {sentry!r}: missing (parameter set of component "
+                                    f"{name!r})")
+                    continue
+                try:
+                    ps_root = ET.parse(dest / sentry).getroot()
+                except ET.ParseError as exc:
+                    problems.append(f"{path}: entry {sentry!r}: not well-formed XML ({exc})")
+                    continue
+                params += _parse_parameter_set(ps_root, f"{path}: entry {sentry!r}", prefix, problems)
+            else:
+                inline = b.find("ssd:ParameterValues/ssv:ParameterSet", NS)
+                if inline is not None:
+                    params += _parse_parameter_set(inline, cwhere, prefix, problems)
+        merged: dict[str, Parameter] = {}
+        for p in params:   # a later binding overrides an earlier one (SSP 1.0, 5.3.5)
+            merged[p.name] = p
+        for p in merged.values():
+            var = iface.variables.get(p.name)
+            if var is None:
+                problems.append(f"{cwhere}: parameter {p.name!r} is not a variable of {entry}")
+            elif var.causality not in ("parameter", "input"):
+                problems.append(f"{cwhere}: parameter {p.name!r} has causality {var.causality!r}")
+            elif var.type != p.type:
+                problems.append(f"{cwhere}: parameter {p.name!r} is {p.type} but the FMU variable "
+                                f"is {var.type}")
+        parsed.append((name, fmu, tuple(merged.values())))
+    connections = []
+    for c in sys_el.findall("ssd:Connections/ssd:Connection", NS):
+        s, sc, e, ec = (c.get("startElement"), c.get("startConnector"), c.get("endElement"),
+                        c.get("endConnector"))
+        text = f"{s}.{sc} -> {e}.{ec}"
+        if s is None or e is None:
+            problems.append(f"{where}: connection {text}: connections to the system's own connectors "
+                            f"are not supported")
+            continue
+        if c.find("ssc:LinearTransformation", NS) is not None or len(
+                [t for t in c if t.tag.startswith(f"{{{NS['ssc']}}}") and t.tag.endswith("Transformation")]):
+            problems.append(f"{where}: connection {text}: transformations are not supported")
+        bad = False
+        for comp, conn, kind in ((s, sc, "output"), (e, ec, "input")):
+            if comp not in connectors:
+                if comp not in ifaces:
+                    problems.append(f"{where}: connection {text}: no usable component {comp!r}")
+                bad = True
+                continue
+            if conn not in connectors[comp]:
+                problems.append(f"{where}: connection {text}: component {comp!r} has no connector "
+                                f"{conn!r}")
+                bad = True
+                continue
+            var = ifaces[comp].variables.get(conn)
+            if var is not None and var.causality != kind:
+                problems.append(f"{where}: connection {text}: {comp}.{conn} is not an {kind}")
+                bad = True
+        if not bad:
+            connections.append(Connection(s, sc, e, ec))
+    de = root.find("ssd:DefaultExperiment", NS)
+    start = stop = None
+    algorithm, order, every, sample = "gauss-seidel", [], {}, {}
+    h = None
+    try:
+        master, osp_step = _master_annotation(de)
+        if de is None or de.get("stopTime") is None:
+            problems.append(f"{where}: no ssd:DefaultExperiment with a stopTime")
+        else:
+            start = float(de.get("startTime", "0"))
+            stop = float(de.get("stopTime"))
+        if master is not None:
+            algorithm = master.get("algorithm", "gauss-seidel")
+            h = float(master.get("stepSize")) if master.get("stepSize") else None
+            for st in master.findall(_eha("Step")):
+                order.append(st.get("component"))
+                every[st.get("component")] = int(st.get("every", "1"))
+                if st.get("sampleTime"):
+                    sample[st.get("component")] = float(st.get("sampleTime"))
+    except ValueError as exc:
+        raise SspError(problems + [f"{where}: DefaultExperiment or its annotations: {exc}"]) from None
+    if step is not None:
+        h = step
+    elif h is None:
+        h = osp_step
+    if h is None:
+        problems.append(f"{where}: no communication step size (no {ANNOTATION_TYPE} or "
+                        f"{OSP_ANNOTATION_TYPE} annotation in the DefaultExperiment); pass step=")
+    if problems:
+        raise SspError(problems)
+    try:
+        comps = tuple(Component(n, f, ps, every.get(n, 1), sample.get(n)) for n, f, ps in parsed)
+        return System(name=root.get("name", path.stem), components=comps, connections=tuple(connections),
+                      experiment=Experiment(start, stop, h), order=tuple(order),
+                      algorithm=algorithm, description=sys_el.get("description", ""))
+    except (SspError, ValueError) as exc:
+        raise SspError([f"{where}: {exc}"]) from None
+
+
+# ============================================================================ OSP
+
+def export_osp(system: System, out_dir: os.PathLike | str) -> Path:
+    """Write ``OspSystemStructure.xml`` and the FMUs into ``out_dir`` (for libcosim); return the XML path.
+
+    The OSP format has no annotations: the Gauss–Seidel order cannot be
+    expressed (libcosim's fixed-step algorithm is Jacobi); it is recorded in a
+    comment. Each simulator's ``stepSize`` is ``every × step``.
+    """
+    out_dir = Path(out_dir)
+    check_system(system)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    files: dict[Path, str] = {}
+    for comp in system.components:
+        key = comp.fmu.resolve()
+        if key not in files:
+            name = comp.fmu.name
+            if name.lower() in {f.lower() for f in files.values()}:
+                name = f"{comp.name}_{name}"
+            files[key] = name
+    exp = system.experiment
+    q = str  # plain tag names; the default namespace is declared on the root below
+    root = ET.Element("OspSystemStructure", {"xmlns": OSP_SYSTEM_NS, "version": "0.1"})
+    ET.SubElement(root, q("StartTime")).text = _num(exp.start)
+    ET.SubElement(root, q("EndTime")).text = _num(exp.stop)
+    ET.SubElement(root, q("BaseStepSize")).text = _num(exp.step)
+    ET.SubElement(root, q("Algorithm")).text = "fixedStep"
+    sims = ET.SubElement(root, q("Simulators"))
+    for comp in system.components:
+        sim = ET.SubElement(sims, q("Simulator"), {"name": comp.name, "source": files[comp.fmu.resolve()],
+                                                   "stepSize": _num(comp.every * exp.step)})
+        if comp.parameters:
+            ivs = ET.SubElement(sim, q("InitialValues"))
+            for p in comp.parameters:
+                iv = ET.SubElement(ivs, q("InitialValue"), {"variable": p.name})
+                ET.SubElement(iv, q(p.type), {"value": _value_text(p)})
+    if system.connections:
+        conns = ET.SubElement(root, q("Connections"))
+        for c in system.connections:
+            vc = ET.SubElement(conns, q("VariableConnection"))
+            ET.SubElement(vc, q("Variable"), {"simulator": c.src, "name": c.src_var})
+            ET.SubElement(vc, q("Variable"), {"simulator": c.dst, "name": c.dst_var})
+    root.insert(0, ET.Comment(
+        f" {system.name}: master {system.algorithm}, order {' -> '.join(system.order)}, step "
+        f"{_num(exp.step)} s. libcosim's fixedStep algorithm is Jacobi: every simulator reads the "
+        f"outputs of t_k, so a consumer of a sampled controller's command sees it one step later "
+        f"than under Gauss-Seidel. "))
+    xml = _xml_bytes(root)
+    for src, name in files.items():
+        shutil.copyfile(src, out_dir / name)
+    target = out_dir / "OspSystemStructure.xml"
+    target.write_bytes(xml)
+    return target
