@@ -35,6 +35,7 @@ __all__ = ["CoreSlave", "VarSpec"]
 _INSTANTIATED, _INIT, _STEP, _TERMINATED, _ERROR = (
     "instantiated", "initialization", "stepping", "terminated", "error")
 _NAN = float("nan")
+_isfinite = math.isfinite
 
 
 @dataclasses.dataclass(frozen=True)
@@ -95,9 +96,8 @@ class CoreSlave(Fmi2Slave):
         for name, unit, description, default in self.extra_parameters:
             self._declare(name, "parameter", "real", unit, description, float(default))
         n_in, n_out = len(cls.INPUTS), len(cls.OUTPUTS)
-        self._in_vrs = list(range(n_in))
-        self._out_vrs = list(range(n_in, n_in + n_out))
-        self._in_set = frozenset(self._in_vrs)
+        self._n_in, self._n_io = n_in, n_in + n_out
+        self._in_set = frozenset(range(n_in))
         self._real_set = frozenset(s.vr for s in self.specs if s.kind == "real")
         self._kind = {s.vr: s.kind for s in self.specs}
         self._param_vrs = [s.vr for s in self.specs if s.causality == "parameter"]
@@ -165,9 +165,7 @@ class CoreSlave(Fmi2Slave):
 
     def _refresh_outputs(self) -> None:
         v = self._vals
-        outs = self.core.outputs(*[v[i] for i in self._in_vrs])
-        for vr, value in zip(self._out_vrs, outs):
-            v[vr] = value
+        v[self._n_in:self._n_io] = self.core.outputs(*v[:self._n_in])
         self._dirty = False
 
     # ------------------------------------------------------------------ FMI calls
@@ -221,18 +219,20 @@ class CoreSlave(Fmi2Slave):
                                          f"{self._time!r} s", enter_error=False)
                 return False
             v = self._vals
-            u = [v[i] for i in self._in_vrs]
-            for i, value in zip(self._in_vrs, u):
-                if not math.isfinite(value):
-                    self._fail("fmi2DoStep", f"input {self.specs[i].name} is not finite ({value!r})",
-                               enter_error=False)
-                    return False
-            self.core.step(current_time, step_size, *u)
-            outs = self.core.outputs(*u)
-            for vr, value in zip(self._out_vrs, outs):
-                if not math.isfinite(value):
-                    raise ArithmeticError(f"output {self.specs[vr].name} is not finite ({value!r})")
-                v[vr] = value
+            n_in = self._n_in
+            u = v[:n_in]  # inputs have value references 0 .. n_in-1, outputs the next ones
+            if not all(map(_isfinite, u)):
+                i = next(i for i, x in enumerate(u) if not _isfinite(x))
+                self._fail("fmi2DoStep", f"input {self.specs[i].name} is not finite ({u[i]!r})",
+                           enter_error=False)
+                return False
+            core = self.core
+            core.step(current_time, step_size, *u)
+            outs = core.outputs(*u)
+            if not all(map(_isfinite, outs)):
+                i = next(i for i, x in enumerate(outs) if not _isfinite(x))
+                raise ArithmeticError(f"output {self.specs[n_in + i].name} is not finite ({outs[i]!r})")
+            v[n_in:self._n_io] = outs
             self._dirty = False
             self._time = current_time + step_size
             return True
