@@ -15,7 +15,7 @@ import pytest
 from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 
-from fmu_support import Instance, build_into
+from fmu_support import Instance, build_into, step_in_subprocess
 from fmus.models import core_class
 
 CONTROLLERS = ["PidController", "FuzzyPidController", "LfcController", "FlfcController"]
@@ -157,26 +157,6 @@ def test_reference_fmu_equals_core_for_every_shape(fmus):
         inst.close()
 
 
-BAD_PARAM_SCRIPT = textwrap.dedent("""
-    import sys
-    sys.path.insert(0, {tests!r})
-    from fmu_support import Instance
-    from fmpy.fmi1 import FMICallException
-    inst = Instance({fmu!r})
-    inst.init(**{params!r})
-    try:
-        inst.fmu.doStep(0.0, 1e-3)
-        status = 0
-    except FMICallException as exc:
-        status = exc.status
-    print("STATUS", status)
-    for m in inst.errors():
-        print("ERROR", m)
-    inst.close()
-    print("SURVIVED")
-""")
-
-
 def _bad_cases():
     yield "PidController", {"Ts": -1e-3}, ["Ts"]
     yield "LfcController", {"Ts": 0.0}, ["Ts"]
@@ -187,12 +167,10 @@ def _bad_cases():
 @pytest.mark.parametrize("name, params, words", list(_bad_cases()),
                          ids=[f"{n}-{'-'.join(p)}" for n, p, _ in _bad_cases()])
 def test_bad_parameters_give_error_and_message_never_a_crash(fmus, name, params, words):
-    script = BAD_PARAM_SCRIPT.format(tests=str(Path(__file__).parent), fmu=str(fmus / f"{name}.fmu"),
-                                     params=params)
-    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0 and "SURVIVED" in r.stdout, r.stdout + r.stderr
-    assert int(r.stdout.split("STATUS")[1].split()[0]) >= 2
-    text = " ".join(line for line in r.stdout.splitlines() if line.startswith("ERROR"))
+    r, status, errors = step_in_subprocess(fmus / f"{name}.fmu", params)
+    assert r.returncode == 0 and status is not None, r.stdout + r.stderr
+    assert status >= 2
+    text = " ".join(errors)
     assert name in text, r.stdout
     for w in words:
         assert w in text, text
@@ -208,11 +186,10 @@ def test_gain_range_inverted_is_rejected(fmus, name):
         pytest.skip(f"{name} has no scheduled gain ranges")
     hi, lo = pairs[0]
     bad = {hi: float(params[lo].start) * 0.5, lo: float(params[lo].start)}
-    script = BAD_PARAM_SCRIPT.format(tests=str(Path(__file__).parent), fmu=str(fmus / f"{name}.fmu"),
-                                     params=bad)
-    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0 and "SURVIVED" in r.stdout, r.stdout + r.stderr
-    text = " ".join(line for line in r.stdout.splitlines() if line.startswith("ERROR"))
+    r, status, errors = step_in_subprocess(fmus / f"{name}.fmu", bad)
+    assert r.returncode == 0 and status is not None, r.stdout + r.stderr
+    assert status >= 2
+    text = " ".join(errors)
     assert hi in text or lo in text, text
 
 

@@ -2,10 +2,8 @@
 from __future__ import annotations
 
 import dataclasses
-import math
 import subprocess
 import sys
-import textwrap
 import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
@@ -15,7 +13,7 @@ import pytest
 from fmpy.validation import validate_fmu
 
 from ehaplant import EhaParams, Plant
-from fmu_support import Instance, build_into
+from fmu_support import Instance, build_into, step_in_subprocess
 from profiles import load_profile, omega_profile
 
 OUTPUTS = ("x", "v", "a", "p1", "p2", "pL", "q_pump", "F_friction")
@@ -178,43 +176,15 @@ def test_two_instances_in_one_process_stay_independent(fmu):
         i.close()
 
 
-BAD_INPUT_SCRIPT = textwrap.dedent("""
-    import sys
-    sys.path.insert(0, {tests!r})
-    from fmu_support import Instance
-    from fmpy.fmi1 import FMICallException
-    inst = Instance({fmu!r})
-    kind = sys.argv[1]
-    params = {{"mass": {{"m_p": -3.0}}, "area": {{"A2": 2e-3}}, "nan": {{}}}}[kind]
-    inst.init(**params)
-    if kind == "nan":
-        inst.set(omega=float("nan"), F_load=0.0)
-    try:
-        inst.fmu.doStep(0.0, 1e-3)
-        status = 0
-    except FMICallException as exc:
-        status = exc.status
-    print("STATUS", status)
-    for m in inst.errors():
-        print("ERROR", m)
-    inst.close()
-    print("SURVIVED")
-""")
-
-
-@pytest.mark.parametrize("kind, expected", [
-    ("mass", ["m_p", "-3.0", "positive"]),
-    ("area", ["A2", "A1"]),
-    ("nan", ["omega", "not finite", "nan"]),
+@pytest.mark.parametrize("params, inputs, expected", [
+    ({"m_p": -3.0}, {}, ["m_p", "-3.0", "positive"]),
+    ({"A2": 2e-3}, {}, ["A2", "A1"]),
+    ({}, {"omega": float("nan")}, ["omega", "not finite", "nan"]),
 ], ids=["negative-mass", "A2-above-A1", "nan-input"])
-def test_bad_input_gives_error_status_and_message_and_host_survives(fmu, kind, expected):
-    script = BAD_INPUT_SCRIPT.format(tests=str(Path(__file__).parent), fmu=str(fmu))
-    r = subprocess.run([sys.executable, "-c", script, kind], capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stdout + r.stderr
-    assert "SURVIVED" in r.stdout
-    status = int(r.stdout.split("STATUS")[1].split()[0])
+def test_bad_input_gives_error_status_and_message_and_host_survives(fmu, params, inputs, expected):
+    r, status, errors = step_in_subprocess(fmu, params, inputs)
+    assert r.returncode == 0 and status is not None, r.stdout + r.stderr
     assert status >= 2  # fmi2Discard or worse: the step is refused
-    errors = [line for line in r.stdout.splitlines() if line.startswith("ERROR")]
     assert errors, r.stdout
     text = " ".join(errors)
     assert "EhaPlant" in text
