@@ -2,18 +2,32 @@
 
     eha build                      build every project FMU into fmus/dist/
     eha run scenarios/paper.toml   run a scenario (builds missing or stale FMUs first)
-    eha check SCENARIO             check a scenario file without running it
+    eha run sine-FLFC.ssp          run an SSP archive (exported here or edited elsewhere)
+    eha check SCENARIO             check a scenario file or an .ssp without running it
+    eha export SCENARIO --format ssp|osp   one .ssp (or OSP folder) per case
+    eha compat [MODEL...]          FMI cross-check compatibility packages of the project FMUs
 
 Exit codes: 0 success, 1 a case of the run failed (the others still ran),
-2 a bad scenario file or bad command line (the message names file and key).
+2 a bad scenario file, a bad archive or a bad command line (the message names
+the file and the key, or the archive and the entry).
+
+Each subcommand is one ``add_<name>_parser(sub)`` function that adds its
+parser to the subparsers ``sub`` and sets ``func`` (called with the parsed
+arguments, returns the exit code). To add a subcommand, write such a function
+and append it to :data:`SUBCOMMANDS` (or pass it to :func:`make_parser`).
 """
 from __future__ import annotations
 
 import argparse
 import sys
 from pathlib import Path
+from typing import Callable, Iterable
 
 EXIT_OK, EXIT_RUN_FAILED, EXIT_BAD_SCENARIO = 0, 1, 2
+
+FORMAT_HINT = ("Scenario files are TOML; see scenarios/paper.toml for a commented example and "
+               "the README section 'Scenario files'. An .ssp archive (SSP 1.0, e.g. written by "
+               "`eha export`) is accepted too; see docs/interop.md.")
 
 
 def _default_fmu_dir() -> Path:
@@ -23,6 +37,103 @@ def _default_fmu_dir() -> Path:
     except Exception:
         return Path("fmus") / "dist"
 
+
+def _is_ssp(path: str) -> bool:
+    return Path(path).suffix.lower() == ".ssp"
+
+
+def _prepare(fmu_dir: Path, build: bool) -> Callable[[list[str]], None]:
+    """The loader's ``prepare`` hook: build the missing or stale project FMUs named."""
+
+    def prepare(names: list[str]) -> None:
+        if not build:
+            return
+        from fmus.build import build_all, stale
+        todo = stale(fmu_dir, names)
+        if todo:
+            print(f"Building {len(todo)} FMU{'s' if len(todo) != 1 else ''} "
+                  f"({', '.join(todo)}) into {fmu_dir}/ ...", file=sys.stderr)
+            build_all(fmu_dir, names=todo, progress=lambda m: print("  " + m, file=sys.stderr))
+    return prepare
+
+
+def _fmu_dir(args: argparse.Namespace) -> Path:
+    return Path(args.fmu_dir) if getattr(args, "fmu_dir", None) else _default_fmu_dir()
+
+
+def _load(args: argparse.Namespace, build: bool):
+    """Load and check the TOML scenario; build missing/stale project FMUs it uses if ``build``."""
+    from .loader import ScenarioError, load_scenario
+
+    fmu_dir = _fmu_dir(args)
+    try:
+        return load_scenario(args.scenario, fmu_dir=fmu_dir, prepare=_prepare(fmu_dir, build))
+    except ScenarioError as exc:
+        print(f"eha: bad scenario {args.scenario}", file=sys.stderr)
+        print(str(exc), file=sys.stderr)
+        return None
+
+
+def _bad_ssp(path, exc: Exception) -> int:
+    print(f"eha: bad SSP archive {path}", file=sys.stderr)
+    problems = getattr(exc, "problems", None) or [str(exc)]
+    n = len(problems)
+    if n > 1:
+        print(f"{n} problems:", file=sys.stderr)
+    for p in problems:
+        print(("  " if n > 1 else "") + p, file=sys.stderr)
+    return EXIT_BAD_SCENARIO
+
+
+class _Source:
+    """``with _Source(args, build, extract_into) as scenario:`` a TOML scenario or an .ssp archive.
+
+    An archive is checked entry by entry and extracted into a hidden folder
+    under ``extract_into`` (removed afterwards); ``scenario`` is None when the
+    input is bad (the message is printed and ``self.code`` set).
+    """
+
+    def __init__(self, args: argparse.Namespace, build: bool, extract_into: Path | None):
+        self.args, self.build, self.extract_into = args, build, extract_into
+        self.ssp = None
+        self.code = EXIT_OK
+
+    def __enter__(self):
+        if not _is_ssp(self.args.scenario):
+            scenario = _load(self.args, self.build)
+            if scenario is None:
+                self.code = EXIT_BAD_SCENARIO
+            return scenario
+        from .export import ExtractedSsp
+        from .ssp import SspError
+        self.ssp = ExtractedSsp(self.args.scenario, self.extract_into)
+        try:
+            return self.ssp.__enter__()
+        except (SspError, OSError) as exc:
+            self.ssp = None
+            self.code = _bad_ssp(self.args.scenario, exc)
+            return None
+
+    def __exit__(self, *exc) -> None:
+        if self.ssp is not None:
+            self.ssp.__exit__(*exc)
+
+
+def _check_cases(args: argparse.Namespace, scenario) -> bool:
+    names = [c.name for c in scenario.cases]
+    unknown = [c for c in (args.case or []) if c not in names]
+    if unknown:
+        print(f"eha: unknown case(s) {', '.join(unknown)} in {args.scenario} "
+              f"(cases: {', '.join(names)})", file=sys.stderr)
+        return False
+    return True
+
+
+def _scenario_stem(path: str) -> str:
+    return Path(path).stem
+
+
+# ============================================================================ build
 
 def _cmd_build(args: argparse.Namespace) -> int:
     from fmus.build import build_all
@@ -35,58 +146,58 @@ def _cmd_build(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _load(args: argparse.Namespace, build: bool):
-    """Load and check the scenario; build missing/stale project FMUs it uses if ``build``."""
-    from .loader import ScenarioError, load_scenario
-
-    fmu_dir = Path(args.fmu_dir) if args.fmu_dir else _default_fmu_dir()
-
-    def prepare(names: list[str]) -> None:
-        if not build:
-            return
-        from fmus.build import build_all, stale
-        todo = stale(fmu_dir, names)
-        if todo:
-            print(f"Building {len(todo)} FMU{'s' if len(todo) != 1 else ''} "
-                  f"({', '.join(todo)}) into {fmu_dir}/ ...", file=sys.stderr)
-            build_all(fmu_dir, names=todo, progress=lambda m: print("  " + m, file=sys.stderr))
-
-    try:
-        return load_scenario(args.scenario, fmu_dir=fmu_dir, prepare=prepare)
-    except ScenarioError as exc:
-        print(f"eha: bad scenario {args.scenario}", file=sys.stderr)
-        print(str(exc), file=sys.stderr)
-        return None
+def add_build_parser(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser("build", help="build every project FMU into fmus/dist/",
+                       description="Build every FMU the project defines (plant, controllers, "
+                                   "reference) from the current source into a folder. "
+                                   "`eha run` does this by itself for missing or stale FMUs.")
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="output folder (default: fmus/dist/ of the project)")
+    p.add_argument("--only", nargs="+", metavar="MODEL", help="build only these models")
+    p.add_argument("--stale", action="store_true",
+                   help="build only FMUs that are missing or older than their source")
+    p.set_defaults(func=_cmd_build)
+    return p
 
 
-def _cmd_check(args: argparse.Namespace) -> int:
-    scenario = _load(args, build=not args.no_build)
-    if scenario is None:
-        return EXIT_BAD_SCENARIO
-    print(f"{scenario.path}: ok, {len(scenario.cases)} case"
-          f"{'s' if len(scenario.cases) != 1 else ''}:")
-    for c in scenario.cases:
-        e = c.experiment
-        comps = ", ".join(f"{n}={comp.fmu.model_name}" for n, comp in c.components.items())
-        print(f"  {c.name}: {e.start:g}..{e.stop:g} s, step {e.step:g} s, {c.algorithm} "
-              f"{' -> '.join(c.order)}; {comps}")
-    return EXIT_OK
+def _add_fmu_dir_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--fmu-dir", metavar="DIR", default=None,
+                   help="folder of the project FMUs (default: fmus/dist/ of the project)")
+    p.add_argument("--no-build", action="store_true",
+                   help="do not build missing or stale project FMUs")
+
+
+# ============================================================================ run
+
+def _not_a_folder(out: Path) -> bool:
+    if out.exists() and not out.is_dir():
+        print(f"eha: --out {out} exists and is not a folder", file=sys.stderr)
+        return True
+    return False
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from .runner import run_study
-
+    if _is_ssp(args.scenario):
+        # the archive is extracted under the output folder (and removed after the run)
+        out = Path(args.out) if args.out else Path("results") / _scenario_stem(args.scenario)
+        if _not_a_folder(out):
+            return EXIT_BAD_SCENARIO
+        src = _Source(args, build=False, extract_into=out)
+        with src as scenario:
+            if scenario is None:
+                return src.code
+            return _run(args, scenario, out)
     scenario = _load(args, build=not args.no_build)
     if scenario is None:
         return EXIT_BAD_SCENARIO
-    names = [c.name for c in scenario.cases]
-    if args.case:
-        unknown = [c for c in args.case if c not in names]
-        if unknown:
-            print(f"eha: unknown case(s) {', '.join(unknown)} in {args.scenario} "
-                  f"(cases: {', '.join(names)})", file=sys.stderr)
-            return EXIT_BAD_SCENARIO
-    out = Path(args.out) if args.out else Path("results") / scenario.name
+    return _run(args, scenario, Path(args.out) if args.out else Path("results") / scenario.name)
+
+
+def _run(args: argparse.Namespace, scenario, out: Path) -> int:
+    from .runner import run_study
+
+    if not _check_cases(args, scenario) or _not_a_folder(out):
+        return EXIT_BAD_SCENARIO
     try:
         run = run_study(scenario, out, algorithm=args.master, stream=sys.stderr,
                         plots=not args.no_plots, only=args.case or None, keep=True)
@@ -103,13 +214,249 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def add_run_parser(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser(
+        "run", help="run a scenario (or an .ssp): every case, then summary, table and plots",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Run every case of a scenario through the fmpy co-simulation master.\n\n"
+                    "Missing or stale project FMUs are built first. Each case writes\n"
+                    "OUT/<case>.csv (time and the recorded variables, SI units) while it runs;\n"
+                    "then OUT/summary.json (metrics, eta ratios, metadata), OUT/summary.md\n"
+                    "(the table printed on the terminal) and the PNG plots are written.\n"
+                    "A failing case is reported and the others still run (exit code 1);\n"
+                    "a bad scenario file stops before anything runs (exit code 2).\n\n"
+                    "An .ssp archive runs as one case: the master algorithm, order, tolerance,\n"
+                    "record list and metrics come from its org.eha-cosim.master annotation\n"
+                    "(written by `eha export`); without it, Gauss-Seidel in the order of the\n"
+                    "SSD's elements, every Real output recorded, no metrics. A bad archive\n"
+                    "(an entry outside its root, a link, a missing FMU, an SSD that does not\n"
+                    "match the FMUs) stops with exit code 2, naming the archive and the entry.",
+        epilog="Examples:\n"
+               "  eha run scenarios/paper.toml\n"
+               "  eha run scenarios/paper.toml --master jacobi --out results/paper-jacobi\n"
+               "  eha run scenarios/load_steps.toml --case step2kN-LFC step2kN-FLFC\n"
+               "  eha run results/paper/export/sine-FLFC.ssp\n\n" + FORMAT_HINT)
+    p.add_argument("scenario", metavar="SCENARIO", help="scenario file (.toml) or SSP archive (.ssp)")
+    p.add_argument("--out", metavar="DIR", default=None,
+                   help="output folder (default: results/<scenario name>/; for an .ssp "
+                        "results/<archive name without .ssp>/)")
+    p.add_argument("--master", choices=("gauss-seidel", "jacobi"), default=None,
+                   help="master algorithm for every case, overriding the scenario's "
+                        "(gauss-seidel: each component sees the outputs of those before it "
+                        "in the order; jacobi: all see the previous step's outputs, one "
+                        "sample more delay)")
+    p.add_argument("--case", nargs="+", metavar="NAME", help="run only these cases")
+    _add_fmu_dir_options(p)
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.set_defaults(func=_cmd_run)
+    return p
+
+
+# ============================================================================ check
+
+def _cmd_check(args: argparse.Namespace) -> int:
+    src = _Source(args, build=not args.no_build, extract_into=None)
+    with src as scenario:
+        if scenario is None:
+            return src.code
+        print(f"{scenario.path}: ok, {len(scenario.cases)} case"
+              f"{'s' if len(scenario.cases) != 1 else ''}:")
+        for c in scenario.cases:
+            e = c.experiment
+            comps = ", ".join(f"{n}={comp.fmu.model_name}" for n, comp in c.components.items())
+            print(f"  {c.name}: {e.start:g}..{e.stop:g} s, step {e.step:g} s, {c.algorithm} "
+                  f"{' -> '.join(c.order)}; {comps}")
+    return EXIT_OK
+
+
+def add_check_parser(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser("check", help="check a scenario file or an .ssp without running it",
+                       description="Read a scenario, expand its study and check everything "
+                                   "(keys, times, FMUs, variables, connections); print the "
+                                   "cases. Exit code 2 and every problem if it is bad. "
+                                   + FORMAT_HINT)
+    p.add_argument("scenario", metavar="SCENARIO", help="scenario file (.toml) or SSP archive (.ssp)")
+    _add_fmu_dir_options(p)
+    p.set_defaults(func=_cmd_check)
+    return p
+
+
+# ============================================================================ export
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from .export import export_scenario
+    from .ssp import SspError
+
+    out = (Path(args.out) if args.out else
+           Path("results") / _scenario_stem(args.scenario) / "export")
+    src = _Source(args, build=not args.no_build, extract_into=None)
+    with src as scenario:
+        if scenario is None:
+            return src.code
+        if not _check_cases(args, scenario):
+            return EXIT_BAD_SCENARIO
+        if not args.out and not _is_ssp(args.scenario):
+            out = Path("results") / scenario.name / "export"
+        if _not_a_folder(out):
+            return EXIT_BAD_SCENARIO
+        try:
+            paths = export_scenario(scenario, out, args.format, args.case or None)
+        except SspError as exc:
+            print(f"eha: cannot export {args.scenario} as {args.format.upper()}", file=sys.stderr)
+            print(str(exc), file=sys.stderr)
+            return EXIT_BAD_SCENARIO
+        except OSError as exc:
+            print(f"eha: cannot write into {out}: {exc}", file=sys.stderr)
+            return EXIT_BAD_SCENARIO
+    problems = _validate(paths, args.format)
+    what = "SSP archive" if args.format == "ssp" else "OSP folder"
+    for path in paths:
+        print(f"  {path.parent if args.format == 'osp' else path}")
+    print(f"Wrote {len(paths)} {what}{'s' if len(paths) != 1 else ''} into {out}/"
+          + ("" if problems is None else
+             f"; {'valid' if not problems else 'NOT valid'} against the "
+             f"{'SSP 1.0 schemas' if args.format == 'ssp' else 'OspSystemStructure schema'}"))
+    if problems:
+        print("\n".join(problems), file=sys.stderr)
+        return EXIT_RUN_FAILED
+    return EXIT_OK
+
+
+def _validate(paths: list[Path], fmt: str) -> list[str] | None:
+    """Schema problems of the written files, or None when xmlschema is not installed."""
+    try:
+        import xmlschema  # noqa: F401
+    except ImportError:
+        return None
+    from .ssp import validate_osp, validate_ssp
+    check = validate_ssp if fmt == "ssp" else validate_osp
+    return [p for path in paths for p in check(path)]
+
+
+def add_export_parser(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser(
+        "export", help="export each case of a scenario as an SSP archive or an OSP folder",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Export every case of a scenario for other co-simulation tools.\n\n"
+                    "--format ssp: OUT/<case>.ssp, an SSP 1.0 archive (SystemStructure.ssd with\n"
+                    "the components, connectors, units, connections and default experiment;\n"
+                    "one .ssv parameter set per component; the FMUs under resources/). The\n"
+                    "step, the master algorithm and Gauss-Seidel order, the sample times, the\n"
+                    "tolerance, the record list and the metrics go into the SSD's annotations,\n"
+                    "so that `eha run OUT/<case>.ssp` reproduces the case.\n"
+                    "--format osp: OUT/<case>/OspSystemStructure.xml with the FMUs (libcosim).\n\n"
+                    "Missing or stale project FMUs are built first. The files are checked\n"
+                    "against the schemas when xmlschema is installed. A bad scenario or a case\n"
+                    "that cannot be exported: exit code 2, nothing written.",
+        epilog="Examples:\n"
+               "  eha export scenarios/paper.toml --format ssp\n"
+               "  eha export scenarios/paper.toml --format osp --case sine-FLFC --out osp/\n\n"
+               "How to run the exports in libcosim, Ecos, fmpy.ssp, OMSimulator and Simulink: "
+               "docs/interop.md.")
+    p.add_argument("scenario", metavar="SCENARIO", help="scenario file (.toml) or SSP archive (.ssp)")
+    p.add_argument("--format", choices=("ssp", "osp"), default="ssp",
+                   help="ssp: one .ssp archive per case (default); osp: one folder per case "
+                        "with OspSystemStructure.xml and the FMUs")
+    p.add_argument("--out", metavar="DIR", default=None,
+                   help="output folder (default: results/<scenario name>/export/)")
+    p.add_argument("--case", nargs="+", metavar="NAME", help="export only these cases")
+    _add_fmu_dir_options(p)
+    p.set_defaults(func=_cmd_export)
+    return p
+
+
+# ============================================================================ compat
+
+def _cmd_compat(args: argparse.Namespace) -> int:
+    from .compat import DEFAULT_EXPERIMENT, PLANT_LOOP_CONTROLLER, CompatError, project_packages
+    from .loader import project_models
+    from .ssp import Experiment
+
+    known = project_models()
+    unknown = [m for m in args.models if known and m not in known]
+    if unknown:
+        print(f"eha: unknown model(s) {', '.join(unknown)} (project FMUs: {', '.join(known)})",
+              file=sys.stderr)
+        return EXIT_BAD_SCENARIO
+    try:
+        exp = Experiment(DEFAULT_EXPERIMENT.start, args.stop, args.step)
+    except ValueError as exc:
+        print(f"eha: --stop/--step: {exc}", file=sys.stderr)
+        return EXIT_BAD_SCENARIO
+    models = list(dict.fromkeys(args.models)) or known
+    fmu_dir = _fmu_dir(args)
+    # the closed loops that give the inputs need the plant and the reference (and the
+    # plant's loop its controller)
+    needed = set(models) | {"EhaPlant", "Reference"}
+    if "EhaPlant" in models:
+        needed.add(PLANT_LOOP_CONTROLLER)
+    _prepare(fmu_dir, not args.no_build)(sorted(needed))
+    missing = [m for m in needed if not (fmu_dir / f"{m}.fmu").is_file()]
+    if missing:
+        print(f"eha: FMU(s) missing in {fmu_dir}: {', '.join(sorted(missing))} (run `eha build`)",
+              file=sys.stderr)
+        return EXIT_BAD_SCENARIO
+    out = Path(args.out) if args.out else Path("results") / "compat"
+    try:
+        pkgs = project_packages(fmu_dir, out, models, experiment=exp,
+                                progress=lambda m: print("  " + m, file=sys.stderr))
+    except CompatError as exc:
+        print(f"eha: {exc}", file=sys.stderr)
+        return EXIT_RUN_FAILED
+    print((out / "ReadMe.md").read_text().split("\n\n", 2)[-1].rstrip())
+    print(f"Wrote {len(pkgs)} compatibility package{'s' if len(pkgs) != 1 else ''} into {out}/")
+    return EXIT_OK
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not v > 0 or v != v or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
+    return v
+
+
+def add_compat_parser(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser(
+        "compat", help="FMI cross-check compatibility packages of the project FMUs",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Write one folder per project FMU in the form the FMI cross-check uses:\n"
+                    "the FMU, <Model>_ref.csv (its outputs at every communication point),\n"
+                    "<Model>_in.csv (if it has inputs), <Model>_ref.opt (start, stop, step,\n"
+                    "tolerance) and a ReadMe.md listing the tools and versions it was run in.\n\n"
+                    "The FMU runs at its default parameters. The inputs of a controller and of\n"
+                    "the plant are those they get in the paper's sine loop run by this\n"
+                    "project's master; the package is checked against that closed-loop run.",
+        epilog="Examples:\n  eha compat\n  eha compat EhaPlant FlfcController --out compat/")
+    p.add_argument("models", nargs="*", metavar="MODEL",
+                   help="project models (default: every project FMU)")
+    p.add_argument("--out", metavar="DIR", default=None,
+                   help="output folder (default: results/compat/)")
+    p.add_argument("--stop", type=_positive, default=10.0, metavar="T",
+                   help="stop time [s] (default 10: one period of the 0.1 Hz sine)")
+    p.add_argument("--step", type=_positive, default=1e-3, metavar="H",
+                   help="communication step [s] (default 0.001, the controllers' sample time)")
+    _add_fmu_dir_options(p)
+    p.set_defaults(func=_cmd_compat)
+    return p
+
+
+# ============================================================================ the parser
+
+#: one function per subcommand, in the order of the help text
+SUBCOMMANDS: list[Callable] = [add_build_parser, add_run_parser, add_check_parser,
+                               add_export_parser, add_compat_parser]
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message):                  # usage errors: exit 2, no traceback
         self.print_usage(sys.stderr)
         self.exit(EXIT_BAD_SCENARIO, f"{self.prog}: error: {message}\n")
 
 
-def make_parser() -> argparse.ArgumentParser:
+def make_parser(extra: Iterable[Callable] = ()) -> argparse.ArgumentParser:
     parser = _Parser(
         prog="eha",
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -122,62 +469,12 @@ def make_parser() -> argparse.ArgumentParser:
                "the CSVs,\n"
                "                                   summary.json, summary.md and the plots\n"
                "  eha run --help                   options of a run\n"
-               "  eha check SCENARIO               check a scenario file without running it\n")
+               "  eha check SCENARIO               check a scenario file without running it\n"
+               "  eha export SCENARIO              one SSP archive per case, for other tools\n"
+               "  eha compat                       FMI cross-check packages of the FMUs\n")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-
-    p = sub.add_parser("build", help="build every project FMU into fmus/dist/",
-                       description="Build every FMU the project defines (plant, controllers, "
-                                   "reference) from the current source into a folder. "
-                                   "`eha run` does this by itself for missing or stale FMUs.")
-    p.add_argument("--out", default=None, metavar="DIR",
-                   help="output folder (default: fmus/dist/ of the project)")
-    p.add_argument("--only", nargs="+", metavar="MODEL", help="build only these models")
-    p.add_argument("--stale", action="store_true",
-                   help="build only FMUs that are missing or older than their source")
-    p.set_defaults(func=_cmd_build)
-
-    fmt = ("Scenario files are TOML; see scenarios/paper.toml for a commented example and "
-           "the README section 'Scenario files'.")
-    p = sub.add_parser(
-        "run", help="run a scenario: every case, then summary, table and plots",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-        description="Run every case of a scenario through the fmpy co-simulation master.\n\n"
-                    "Missing or stale project FMUs are built first. Each case writes\n"
-                    "OUT/<case>.csv (time and the recorded variables, SI units) while it runs;\n"
-                    "then OUT/summary.json (metrics, eta ratios, metadata), OUT/summary.md\n"
-                    "(the table printed on the terminal) and the PNG plots are written.\n"
-                    "A failing case is reported and the others still run (exit code 1);\n"
-                    "a bad scenario file stops before anything runs (exit code 2).",
-        epilog="Examples:\n"
-               "  eha run scenarios/paper.toml\n"
-               "  eha run scenarios/paper.toml --master jacobi --out results/paper-jacobi\n"
-               "  eha run scenarios/load_steps.toml --case step2kN-LFC step2kN-FLFC\n\n" + fmt)
-    p.add_argument("scenario", metavar="SCENARIO", help="scenario file (.toml)")
-    p.add_argument("--out", metavar="DIR", default=None,
-                   help="output folder (default: results/<scenario name>/)")
-    p.add_argument("--master", choices=("gauss-seidel", "jacobi"), default=None,
-                   help="master algorithm for every case, overriding the scenario's "
-                        "(gauss-seidel: each component sees the outputs of those before it "
-                        "in the order; jacobi: all see the previous step's outputs, one "
-                        "sample more delay)")
-    p.add_argument("--case", nargs="+", metavar="NAME", help="run only these cases")
-    p.add_argument("--fmu-dir", metavar="DIR", default=None,
-                   help="folder of the project FMUs (default: fmus/dist/ of the project)")
-    p.add_argument("--no-build", action="store_true",
-                   help="do not build missing or stale project FMUs")
-    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
-    p.set_defaults(func=_cmd_run)
-
-    p = sub.add_parser("check", help="check a scenario file without running it",
-                       description="Read a scenario, expand its study and check everything "
-                                   "(keys, times, FMUs, variables, connections); print the "
-                                   "cases. Exit code 2 and every problem if it is bad. " + fmt)
-    p.add_argument("scenario", metavar="SCENARIO", help="scenario file (.toml)")
-    p.add_argument("--fmu-dir", metavar="DIR", default=None,
-                   help="folder of the project FMUs (default: fmus/dist/ of the project)")
-    p.add_argument("--no-build", action="store_true",
-                   help="do not build missing or stale project FMUs")
-    p.set_defaults(func=_cmd_check)
+    for add in (*SUBCOMMANDS, *extra):
+        add(sub)
     return parser
 
 

@@ -19,6 +19,14 @@ re-runs the FMU from the ``_in.csv`` it wrote and checks that the
 ``_ref.csv`` is reproduced bit for bit before listing the run in the ReadMe.
 CSV numbers are written with ``repr`` (shortest round-trip form), so a
 re-read value is the same double.
+
+:func:`project_packages` (``eha compat``) makes the packages of the project's
+FMUs. The inputs of an FMU with inputs are what it sees in the paper's sine
+loop (reference → controller ↔ plant, Gauss–Seidel controller → plant →
+reference, every FMU at its defaults except the reference's 5 mm, 0.1 Hz
+sine) run by this project's master (``scenarios.master``); the package's
+``_ref.csv`` is then checked against the master's closed-loop outputs of that
+FMU, and the master is listed in the ReadMe only if they agree bit for bit.
 """
 from __future__ import annotations
 
@@ -33,9 +41,19 @@ from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
-from .ssp import Experiment, FmuInterface, fmu_interface
+from .ssp import Component, Connection, Experiment, FmuInterface, Parameter, System, fmu_interface
 
-__all__ = ["make_compat_package", "run_fmu", "read_csv_table", "write_csv_table", "CompatError"]
+__all__ = ["make_compat_package", "run_fmu", "read_csv_table", "write_csv_table", "CompatError",
+           "compare_outputs", "project_packages", "closed_loop_system", "LOOP_CONTROLLERS", "DEFAULT_EXPERIMENT"]
+
+#: the project's controllers, each run in the closed loop that gives the packages their inputs
+LOOP_CONTROLLERS = ("PidController", "FuzzyPidController", "LfcController", "FlfcController")
+#: the controller whose loop gives the plant's inputs
+PLANT_LOOP_CONTROLLER = "FlfcController"
+#: one period of the paper's 0.1 Hz sine at the controllers' 1 ms sample time
+DEFAULT_EXPERIMENT = Experiment(0.0, 10.0, 1e-3)
+_SINE = (Parameter("shape", "sine", "String"), Parameter("amplitude", 0.005),
+         Parameter("frequency", 0.1))
 
 
 class CompatError(ValueError):
@@ -74,9 +92,9 @@ def run_fmu(fmu: Path, experiment: Experiment, inputs: Mapping[str, np.ndarray] 
     Returns (output names, (N+1) × len(names) array). The grid is computed,
     ``t_k = start + k·step``. Raises :class:`CompatError` on any FMI failure.
     """
-    from fmpy import extract
     from fmpy.fmi2 import FMU2Slave
 
+    from .master import _unzip
 
     fmu = Path(fmu)
     iface = iface or fmu_interface(fmu)
@@ -88,37 +106,38 @@ def run_fmu(fmu: Path, experiment: Experiment, inputs: Mapping[str, np.ndarray] 
     in_vrs = [vr[k] for k in ins]
     in_rows = np.stack([ins[k] for k in ins], axis=1) if ins else np.empty((n + 1, 0))
     out_vrs = [vr[k] for k in out_names]
-    unzip = extract(str(fmu))
-    try:
-        slave = FMU2Slave(guid=iface.guid, unzipDirectory=unzip, modelIdentifier=iface.model_name,
-                          instanceName=iface.model_name)
-        result = np.empty((n + 1, len(out_names)))
-        try:
-            from .master import shared_callbacks
+    from .archive import ArchiveError
+    from .master import shared_callbacks
 
-            slave.instantiate(callbacks=shared_callbacks())
-            slave.setupExperiment(tolerance=rel_tol, startTime=experiment.start)
-            slave.enterInitializationMode()
+    try:
+        unzip = _unzip(fmu)      # checked entry by entry; one folder (one binary) per FMU content
+    except ArchiveError as exc:
+        raise CompatError(str(exc)) from None
+    slave = FMU2Slave(guid=iface.guid, unzipDirectory=unzip, modelIdentifier=iface.model_name,
+                      instanceName=iface.model_name)
+    result = np.empty((n + 1, len(out_names)))
+    try:
+        slave.instantiate(callbacks=shared_callbacks())
+        slave.setupExperiment(tolerance=rel_tol, startTime=experiment.start)
+        slave.enterInitializationMode()
+        if in_vrs:
+            slave.setReal(in_vrs, list(in_rows[0]))
+        slave.exitInitializationMode()
+        result[0] = slave.getReal(out_vrs)
+        h = experiment.step
+        for k in range(n):
             if in_vrs:
-                slave.setReal(in_vrs, list(in_rows[0]))
-            slave.exitInitializationMode()
-            result[0] = slave.getReal(out_vrs)
-            h = experiment.step
-            for k in range(n):
-                if in_vrs:
-                    slave.setReal(in_vrs, list(in_rows[k]))
-                slave.doStep(currentCommunicationPoint=experiment.time(k), communicationStepSize=h)
-                result[k + 1] = slave.getReal(out_vrs)
-            slave.terminate()
-        except Exception as exc:  # fmpy raises on any status worse than warning
-            raise CompatError(f"{fmu}: running the FMU failed: {exc}") from exc
-        finally:
-            try:
-                slave.fmi2FreeInstance(slave.component)  # no dlclose: see shared_callbacks
-            except Exception:  # noqa: BLE001 - already failed; keep the first error
-                pass
+                slave.setReal(in_vrs, list(in_rows[k]))
+            slave.doStep(currentCommunicationPoint=experiment.time(k), communicationStepSize=h)
+            result[k + 1] = slave.getReal(out_vrs)
+        slave.terminate()
+    except Exception as exc:  # fmpy raises on any status worse than warning
+        raise CompatError(f"{fmu}: running the FMU failed: {exc}") from exc
     finally:
-        shutil.rmtree(unzip, ignore_errors=True)
+        try:
+            slave.fmi2FreeInstance(slave.component)  # no dlclose: see shared_callbacks
+        except Exception:  # noqa: BLE001 - already failed; keep the first error
+            pass
     return out_names, result
 
 
@@ -155,13 +174,18 @@ def _check_inputs(iface: FmuInterface, experiment: Experiment,
 def make_compat_package(fmu_path: os.PathLike | str, out_dir: os.PathLike | str, *,
                         experiment: Experiment, inputs: Mapping[str, Sequence[float]] | None = None,
                         rel_tol: float = 1e-6, description: str = "",
-                        also_run_in: Iterable[str] = ()) -> Path:
+                        also_run_in: Iterable[str] = (),
+                        check_against: tuple[str, Mapping[str, np.ndarray]] | None = None) -> Path:
     """Write the cross-check package of one FMU into ``out_dir/<Model>/``; return that folder.
 
     ``inputs`` maps every input of the FMU to its values at t_0…t_N (held
     over each step). ``also_run_in`` adds lines to the ReadMe's list of tools
     (for runs made elsewhere, e.g. the closed loop in libcosim); this
-    function itself lists only the runs it made.
+    function itself lists only the runs it made. ``check_against`` is
+    ``(tool line, {output: values at t_1…t_N})``, outputs of the same FMU
+    computed by another run (the master's closed loop): the tool is listed
+    if ``_ref.csv`` rows 1…N equal them bit for bit, else the ReadMe states
+    the largest difference.
     """
     fmu_path = Path(fmu_path)
     iface = fmu_interface(fmu_path)
@@ -200,6 +224,16 @@ def make_compat_package(fmu_path: os.PathLike | str, out_dir: os.PathLike | str,
              f"`scenarios.compat.run_fmu`), Python {platform.python_version()}, "
              f"{platform.system()} {platform.machine()}: reference run, and a re-run from "
              f"`{model}_in.csv` that reproduces `{model}_ref.csv` bit for bit"]
+    notes = []
+    if check_against is not None:
+        line, expected = check_against
+        worst = compare_outputs(names, ref, expected)
+        if worst == 0.0:
+            tools.append(f"- {line}: its outputs {', '.join(k for k in names if k in expected)} at "
+                         f"t_1…t_N equal `{model}_ref.csv` bit for bit")
+        else:
+            notes.append(f"Compared with {line}: the outputs differ by up to {worst!r} "
+                         f"(in their units), so that run is not listed above.")
     tools += [f"- {line}" for line in also_run_in]
     in_text = (f"`{model}_in.csv` holds every input ({', '.join(ins)}); the value in row k is set "
                f"before the do-step from t_k and held over [t_k, t_k+1]."
@@ -226,5 +260,135 @@ see `docs/interop.md` of the project.
 ## Tools it was run in
 
 {chr(10).join(tools)}
-""")
+{(chr(10) + chr(10).join(notes) + chr(10)) if notes else ""}""")
     return pkg
+
+
+def compare_outputs(names: Sequence[str], ref: np.ndarray, expected: Mapping[str, np.ndarray]) -> float:
+    """Largest |ref[1:, name] - expected[name]| over the named outputs (inf if a NaN occurs)."""
+    n = ref.shape[0] - 1
+    worst = 0.0
+    for j, name in enumerate(names):
+        if name not in expected:
+            continue
+        vals = np.asarray(expected[name], dtype=float)
+        if vals.shape != (n,):
+            raise CompatError(f"expected values of {name}: {vals.shape[0] if vals.ndim else 'a scalar'} "
+                              f"given, need {n} (t_1…t_N)")
+        d = np.abs(ref[1:, j] - vals)
+        if np.any(np.isnan(d)):
+            return math.inf
+        if n:
+            worst = max(worst, float(np.max(d)))
+    return worst
+
+
+# ============================================================================ the project's packages
+
+def closed_loop_system(fmu_dir: os.PathLike | str, controller: str,
+                       experiment: Experiment = DEFAULT_EXPERIMENT) -> System:
+    """The paper's sine loop with the project FMUs at their defaults (the reference: 5 mm, 0.1 Hz).
+
+    Gauss–Seidel, order controller → plant → reference; every input and output
+    of the controller and the plant is recorded (an input's recorded value at
+    row k+1 is the value the master set before the step from t_k).
+    """
+    fmu_dir = Path(fmu_dir)
+    ports = {}
+    for model in (controller, "EhaPlant", "Reference"):
+        iface = fmu_interface(fmu_dir / f"{model}.fmu")
+        ports[model] = tuple(v.name for v in iface.ports() if v.type == "Real")
+    comps = (
+        Component("Reference", fmu_dir / "Reference.fmu", _SINE, record=ports["Reference"]),
+        Component("Controller", fmu_dir / f"{controller}.fmu", record=ports[controller]),
+        Component("Plant", fmu_dir / "EhaPlant.fmu", record=ports["EhaPlant"]),
+    )
+    conns = ([Connection("Reference", n, "Controller", n) for n in ("yd", "yd_dot", "yd_ddot", "yd_dddot")]
+             + [Connection("Plant", n, "Controller", n) for n in ("x", "v", "a", "p1", "p2")]
+             + [Connection("Controller", "omega", "Plant", "omega")])
+    short = {"PidController": "PID", "FuzzyPidController": "FPID", "LfcController": "LFC",
+             "FlfcController": "FLFC"}.get(controller, controller)
+    return System(f"compat-sine-{short}", comps, tuple(conns), experiment,
+                  ("Controller", "Plant", "Reference"))
+
+
+def project_packages(fmu_dir: os.PathLike | str, out_dir: os.PathLike | str,
+                     models: Sequence[str] | None = None, *,
+                     experiment: Experiment = DEFAULT_EXPERIMENT,
+                     progress=None) -> list[Path]:
+    """The compatibility packages of the project FMUs ``models`` (default: all) in ``fmu_dir``.
+
+    A controller's and the plant's inputs come from :func:`closed_loop_system`
+    run by ``scenarios.master`` (the plant's from the FLFC loop); the
+    Reference has no inputs. ``out_dir/ReadMe.md`` lists the packages.
+    """
+    from .export import system_to_case
+    from .master import run_case
+    from .report import project_version
+
+    fmu_dir, out_dir = Path(fmu_dir), Path(out_dir)
+    say = progress or (lambda m: None)
+    try:
+        from fmus.models import MODELS
+        known = list(MODELS)
+    except Exception:                                    # pragma: no cover - no FMI layer
+        known = list(LOOP_CONTROLLERS) + ["EhaPlant", "Reference"]
+    models = list(models) if models else known
+    unknown = [m for m in models if m not in known]
+    if unknown:
+        raise CompatError(f"unknown project model(s) {', '.join(unknown)} (models: {', '.join(known)})")
+    loops: dict[str, tuple[list[str], np.ndarray]] = {}
+
+    def loop(controller: str):
+        if controller not in loops:
+            system = closed_loop_system(fmu_dir, controller, experiment)
+            say(f"closed loop {system.name} ({experiment.stop - experiment.start:g} s) in the master")
+            res = run_case(system_to_case(system), keep=True)
+            loops[controller] = (res.columns, res.data)
+        return loops[controller]
+
+    master_line = (f"scenarios.master of eha-cosim {project_version()} (on fmpy {_fmpy_version()}), "
+                   f"the closed loop `{{}}` (Gauss–Seidel controller → plant → reference)")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written, rows = [], []
+    for model in models:
+        fmu = fmu_dir / f"{model}.fmu"
+        inputs = check = None
+        desc = ""
+        if model == "EhaPlant" or model in LOOP_CONTROLLERS:
+            controller = model if model in LOOP_CONTROLLERS else PLANT_LOOP_CONTROLLER
+            comp = "Plant" if model == "EhaPlant" else "Controller"
+            cols, data = loop(controller)
+            iface = fmu_interface(fmu)
+            inputs = {}
+            for v in iface.variables.values():
+                if v.causality == "input":
+                    used = data[1:, cols.index(f"{comp}.{v.name}")]     # set before step k
+                    inputs[v.name] = np.concatenate([used, used[-1:]])  # row N: held
+            expected = {v.name: data[1:, cols.index(f"{comp}.{v.name}")]
+                        for v in iface.variables.values()
+                        if v.causality == "output" and v.type == "Real"}
+            name = closed_loop_system(fmu_dir, controller, experiment).name
+            check = (master_line.format(name), expected)
+            desc = (f"{model}: the inputs are those it gets in the closed loop `{name}` "
+                    f"(the paper's 5 mm, 0.1 Hz sine; every FMU at its defaults) run by this "
+                    f"project's master.")
+        say(f"{model}: package")
+        pkg = make_compat_package(fmu, out_dir, experiment=experiment, inputs=inputs,
+                                  description=desc, check_against=check)
+        diff = None
+        if check is not None:
+            names, ref = read_csv_table(pkg / f"{model}_ref.csv")
+            diff = compare_outputs(names[1:], ref[:, 1:], check[1])
+        rows.append((model, bool(inputs), diff))
+        written.append(pkg)
+    lines = ["# FMI cross-check compatibility packages", "",
+             f"Made by `eha compat` (eha-cosim {project_version()}): one folder per FMU with the FMU, "
+             f"`<Model>_ref.csv`, `<Model>_in.csv` (FMUs with inputs), `<Model>_ref.opt` and a "
+             f"`ReadMe.md` listing the tools it was run in.", "",
+             "| model | inputs | closed loop (master) vs `_ref.csv` |", "|---|---|---|"]
+    for model, has_in, diff in rows:
+        verdict = "–" if diff is None else ("identical" if diff == 0.0 else f"max diff {diff!r}")
+        lines.append(f"| {model} | {'yes' if has_in else 'no'} | {verdict} |")
+    (out_dir / "ReadMe.md").write_text("\n".join(lines) + "\n")
+    return written

@@ -256,13 +256,21 @@ _FMU_CACHE: dict[tuple[str, float], FmuInfo] = {}
 
 
 def read_fmu_info(path: Path) -> FmuInfo:
-    """Read an FMU's model description (cached by path and modification time)."""
+    """Read an FMU's model description (cached by path and modification time).
+
+    The archive's entries are checked first (:func:`scenarios.archive.check_archive`):
+    an unsafe FMU (an entry outside its root, an absolute path, a link) raises
+    :class:`scenarios.archive.ArchiveError` naming the archive and the entry.
+    """
     from fmpy import read_model_description
+
+    from .archive import check_archive
 
     path = Path(path).resolve()
     key = (str(path), path.stat().st_mtime)
     info = _FMU_CACHE.get(key)
     if info is None:
+        check_archive(path)
         md = read_model_description(str(path), validate=False)
         if md.coSimulation is None:
             raise ValueError(f"{path} does not support co-simulation")

@@ -121,18 +121,38 @@ class RunResult:
 
 # ----------------------------------------------------------------------------- FMU files
 
-_UNZIPPED: dict[tuple[str, float], str] = {}
+_UNZIPPED: dict[str, str] = {}
 
 
 def _unzip(path: Path) -> str:
-    """Extract an FMU once per process (per path and modification time)."""
-    from fmpy import extract
+    """Extract an FMU once per process (per content: copies of one FMU share one folder).
 
-    key = (str(path), path.stat().st_mtime)
+    Sharing the folder means a process loads each FMU binary once, whatever
+    the path it was given under (an FMU extracted from an ``.ssp``, a
+    compatibility package's copy): every PythonFMU binary loaded adds its own
+    interpreter state, torn down when the process exits.
+    Every entry is checked first (:func:`scenarios.archive.safe_extract`): an
+    entry outside the archive's root, an absolute path or a link raises
+    :class:`scenarios.archive.ArchiveError` naming the archive and the entry,
+    and nothing is extracted.
+    """
+    import hashlib
+
+    from .archive import safe_extract
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    key = h.hexdigest()
     d = _UNZIPPED.get(key)
     if d is None:
         d = tempfile.mkdtemp(prefix=f"eha-{path.stem}-")
-        extract(str(path), d)
+        try:
+            safe_extract(path, d)
+        except BaseException:
+            shutil.rmtree(d, True)
+            raise
         atexit.register(shutil.rmtree, d, True)
         _UNZIPPED[key] = d
     return d
@@ -222,7 +242,12 @@ class _Instance:
         self.name = comp.name
         self.model = comp.fmu.model_name
         self.log = log
-        self.unzipdir = _unzip(comp.fmu.path)
+        from .archive import ArchiveError
+        try:
+            self.unzipdir = _unzip(comp.fmu.path)
+        except ArchiveError as exc:
+            raise FmiError(self.name, self.model, "extracting the FMU", None, None, [],
+                           str(exc)) from None
         self.fmu = FMU2Slave(guid=comp.fmu.guid, unzipDirectory=self.unzipdir,
                              modelIdentifier=comp.fmu.model_identifier, instanceName=comp.name)
         self.initialized = False

@@ -28,10 +28,11 @@ component's communication interval are written twice into the
 - an annotation of type :data:`ANNOTATION_TYPE` holding an ``eha:Master``
   element (namespace :data:`EHA_NS`)::
 
-      <eha:Master algorithm="gauss-seidel" stepSize="0.001">
-        <eha:Step component="Controller" every="1" sampleTime="0.001"/>
-        <eha:Step component="Plant" every="1"/>
-        <eha:Step component="Reference" every="1"/>
+      <eha:Master algorithm="gauss-seidel" stepSize="0.001" tolerance="1e-08">
+        <eha:Step component="Controller" every="1" sampleTime="0.001" record="omega"/>
+        <eha:Step component="Plant" every="1" record="x v p1 p2"/>
+        <eha:Step component="Reference" every="1" record="yd"/>
+        <eha:Setting name="metrics.kind" value="tracking"/>
       </eha:Master>
 
   The ``eha:Step`` elements are the Gauss–Seidel order: at each
@@ -40,6 +41,11 @@ component's communication interval are written twice into the
   time; the documented choice is that its communication interval
   (``every × stepSize``) is an integer multiple of it (here: equal), so that
   any fixed-step tool holds its command exactly over its sample period.
+  The optional ``tolerance`` (passed to ``fmi2SetupExperiment``), ``record``
+  (the variables the project's runner writes to its CSV) and ``eha:Setting``
+  name/value pairs (opaque to this module: the runner keeps its metrics and
+  study factors there, see ``scenarios/export.py``) let ``eha run`` on the
+  archive reproduce the run it was exported from.
 
 A tool that cannot reproduce the order (libcosim, Ecos, ``fmpy.ssp`` all step
 Jacobi-style) runs the same system with one extra communication step of delay
@@ -151,6 +157,8 @@ class Component:
     ``every``: the component steps only at every n-th communication point
     (over n steps). ``sample_time``: the sample time of a sampled component,
     if known (documentation in the export; checked to divide its interval).
+    ``record``: the variables a runner records (None: not stated, a runner
+    chooses; ``()``: none).
     """
 
     name: str
@@ -158,10 +166,18 @@ class Component:
     parameters: tuple[Parameter, ...] = ()
     every: int = 1
     sample_time: float | None = None
+    record: tuple[str, ...] | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "fmu", Path(self.fmu))
         object.__setattr__(self, "parameters", tuple(self.parameters))
+        if self.record is not None:
+            rec = (self.record,) if isinstance(self.record, str) else tuple(self.record)
+            bad = [r for r in rec if not isinstance(r, str) or not r or any(ch.isspace() for ch in r)]
+            if bad:
+                raise ValueError(f"component {self.name}: record names must be non-empty and "
+                                 f"without spaces, got {bad!r}")
+            object.__setattr__(self, "record", rec)
         if not _NAME_RE.match(self.name):
             raise ValueError(f"component name {self.name!r} must be an identifier")
         if not (isinstance(self.every, int) and not isinstance(self.every, bool) and self.every >= 1):
@@ -205,8 +221,14 @@ class Experiment:
     start: float
     stop: float
     step: float
+    tolerance: float | None = None     # relative tolerance for fmi2SetupExperiment, if any
 
     def __post_init__(self) -> None:
+        tol = self.tolerance
+        if tol is not None:
+            if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not 0 < tol < 1:
+                raise ValueError(f"experiment tolerance must lie in (0, 1), got {tol!r}")
+            object.__setattr__(self, "tolerance", float(tol))
         for k in ("start", "stop", "step"):
             v = getattr(self, k)
             if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)):
@@ -235,6 +257,8 @@ class System:
 
     ``order`` is the Gauss–Seidel order (every component exactly once); with
     ``algorithm="jacobi"`` it is kept but does not change the result.
+    ``settings``: (name, value) string pairs carried in the master annotation
+    for a runner (opaque here; unique names).
     """
 
     name: str
@@ -244,12 +268,23 @@ class System:
     order: tuple[str, ...] = ()
     algorithm: str = "gauss-seidel"
     description: str = ""
+    settings: tuple[tuple[str, str], ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "components", tuple(self.components))
         object.__setattr__(self, "connections", tuple(self.connections))
         object.__setattr__(self, "order", tuple(self.order) or tuple(c.name for c in self.components))
+        object.__setattr__(self, "settings", tuple(tuple(kv) for kv in self.settings))
         problems = []
+        keys = []
+        for kv in self.settings:
+            if len(kv) != 2 or not all(isinstance(x, str) for x in kv) or not kv[0]:
+                problems.append(f"setting {kv!r}: must be a (name, value) pair of strings")
+            else:
+                keys.append(kv[0])
+        dup_keys = sorted({k for k in keys if keys.count(k) > 1})
+        if dup_keys:
+            problems.append(f"setting(s) given twice: {', '.join(dup_keys)}")
         if not re.match(r"^[A-Za-z0-9_][A-Za-z0-9_.+-]*$", self.name):
             problems.append(f"system name {self.name!r}: use letters, digits and _ . + - only")
         names = [c.name for c in self.components]
@@ -400,6 +435,14 @@ def check_system(system: System) -> dict[str, FmuInterface]:
             elif v.type != p.type:
                 problems.append(f"component {comp.name}: {p.name} is {v.type} in {comp.fmu.name}, "
                                 f"the value given is {p.type}")
+        for r in comp.record or ():
+            v = iface.variables.get(r)
+            if v is None:
+                problems.append(f"component {comp.name}: {comp.fmu.name} has no variable {r!r} "
+                                f"(in its record list)")
+            elif v.type != "Real":
+                problems.append(f"component {comp.name}: only Real variables can be recorded, "
+                                f"{r!r} is {v.type}")
     for c in system.connections:
         a, b = ifaces.get(c.src), ifaces.get(c.dst)
         if a is None or b is None:
@@ -559,15 +602,21 @@ def _ssd(system: System, ifaces: dict[str, FmuInterface], resources: dict[Path, 
     alg = ET.SubElement(osp, _q("osp", "Algorithm"))
     ET.SubElement(alg, _q("osp", "FixedStepAlgorithm"), {"baseStepSize": _num(exp.step)})
     eha = ET.SubElement(anns, _q("ssc", "Annotation"), {"type": ANNOTATION_TYPE})
-    master = ET.SubElement(eha, _eha("Master"), {"algorithm": system.algorithm,
-                                                 "stepSize": _num(exp.step)})
+    attrs = {"algorithm": system.algorithm, "stepSize": _num(exp.step)}
+    if exp.tolerance is not None:
+        attrs["tolerance"] = _num(exp.tolerance)
+    master = ET.SubElement(eha, _eha("Master"), attrs)
     by_name = {c.name: c for c in system.components}
     for name in system.order:
         comp = by_name[name]
         attrs = {"component": name, "every": str(comp.every)}
         if comp.sample_time is not None:
             attrs["sampleTime"] = _num(comp.sample_time)
+        if comp.record is not None:
+            attrs["record"] = " ".join(comp.record)
         ET.SubElement(master, _eha("Step"), attrs)
+    for key, value in system.settings:
+        ET.SubElement(master, _eha("Setting"), {"name": key, "value": value})
     return _xml_bytes(root)
 
 
@@ -727,6 +776,8 @@ def read_ssp(path: os.PathLike | str, dest: os.PathLike | str | None = None, *,
     :class:`SspError` naming the archive and the entry. The step size comes
     from the project's master annotation, else the OSP annotation, else
     ``step``; the order from the annotation, else the order of the elements.
+    A refused archive writes nothing; when ``dest`` is not given, the
+    temporary folder is removed again if the SSD is refused.
     """
     path = Path(path)
     try:
@@ -735,7 +786,17 @@ def read_ssp(path: os.PathLike | str, dest: os.PathLike | str | None = None, *,
         raise SspError([str(exc)]) from None
     if SSD_NAME not in names:
         raise SspError([f"{path}: entry {SSD_NAME!r}: missing (not an SSP archive)"])
-    dest = Path(tempfile.mkdtemp(prefix="eha-ssp-")) if dest is None else Path(dest)
+    own = dest is None
+    dest = Path(tempfile.mkdtemp(prefix="eha-ssp-")) if own else Path(dest)
+    try:
+        return _read_extracted(path, dest, names, step)
+    except BaseException:
+        if own:
+            shutil.rmtree(dest, ignore_errors=True)
+        raise
+
+
+def _read_extracted(path: Path, dest: Path, names: set[str], step: float | None) -> System:
     try:
         safe_extract(path, dest)
     except ArchiveError as exc:
@@ -763,6 +824,7 @@ def read_ssp(path: os.PathLike | str, dest: os.PathLike | str | None = None, *,
     parsed: list[tuple[str, Path, tuple[Parameter, ...]]] = []
     connectors: dict[str, dict[str, tuple[str, str | None, str | None]]] = {}
     ifaces: dict[str, FmuInterface] = {}
+    elements = {el.get("name", "") for el in sys_el.findall("ssd:Elements/ssd:Component", NS)}
     for el in sys_el.findall("ssd:Elements/ssd:Component", NS):
         name = el.get("name", "")
         cwhere = f"{where}: component {name!r}"
@@ -781,7 +843,9 @@ def read_ssp(path: os.PathLike | str, dest: os.PathLike | str | None = None, *,
         try:
             iface = fmu_interface(fmu)          # checks the FMU archive's entries first
         except SspError as exc:
-            problems += [f"{path}: entry {entry!r}: {d}" for d in exc.problems]
+            # the FMU's own problems name the extracted copy: name the archive's entry instead
+            problems += [f"{path}: entry {entry!r} (the FMU of component {name!r}): "
+                         f"{d.replace(f'{fmu}: ', '', 1)}" for d in exc.problems]
             continue
         ifaces[name] = iface
         conns = {}
@@ -863,8 +927,8 @@ def read_ssp(path: os.PathLike | str, dest: os.PathLike | str | None = None, *,
         bad = False
         for comp, conn, kind in ((s, sc, "output"), (e, ec, "input")):
             if comp not in connectors:
-                if comp not in ifaces:
-                    problems.append(f"{where}: connection {text}: no usable component {comp!r}")
+                if comp not in elements:          # else its own problem is reported already
+                    problems.append(f"{where}: connection {text}: no component {comp!r}")
                 bad = True
                 continue
             if conn not in connectors[comp]:
@@ -879,8 +943,9 @@ def read_ssp(path: os.PathLike | str, dest: os.PathLike | str | None = None, *,
         if not bad:
             connections.append(Connection(s, sc, e, ec))
     de = root.find("ssd:DefaultExperiment", NS)
-    start = stop = None
-    algorithm, order, every, sample = "gauss-seidel", [], {}, {}
+    start = stop = tolerance = None
+    algorithm, order, every, sample, record = "gauss-seidel", [], {}, {}, {}
+    settings: list[tuple[str, str]] = []
     h = None
     try:
         master, osp_step = _master_annotation(de)
@@ -892,11 +957,29 @@ def read_ssp(path: os.PathLike | str, dest: os.PathLike | str | None = None, *,
         if master is not None:
             algorithm = master.get("algorithm", "gauss-seidel")
             h = float(master.get("stepSize")) if master.get("stepSize") else None
+            tolerance = float(master.get("tolerance")) if master.get("tolerance") else None
             for st in master.findall(_eha("Step")):
-                order.append(st.get("component"))
-                every[st.get("component")] = int(st.get("every", "1"))
+                cname = st.get("component")
+                order.append(cname)
+                every[cname] = int(st.get("every", "1"))
                 if st.get("sampleTime"):
-                    sample[st.get("component")] = float(st.get("sampleTime"))
+                    sample[cname] = float(st.get("sampleTime"))
+                if st.get("record") is not None:
+                    record[cname] = tuple(st.get("record").split())
+                    iface = ifaces.get(cname)
+                    for r in record[cname] if iface is not None else ():
+                        v = iface.variables.get(r)
+                        if v is None:
+                            problems.append(f"{where}: eha:Step of component {cname!r}: recorded "
+                                            f"variable {r!r} is not a variable of {iface.path.name}")
+                        elif v.type != "Real":
+                            problems.append(f"{where}: eha:Step of component {cname!r}: recorded "
+                                            f"variable {r!r} is {v.type}, only Real can be recorded")
+            for se in master.findall(_eha("Setting")):
+                if se.get("name") is None or se.get("value") is None:
+                    problems.append(f"{where}: eha:Setting needs a name and a value")
+                else:
+                    settings.append((se.get("name"), se.get("value")))
     except ValueError as exc:
         raise SspError(problems + [f"{where}: DefaultExperiment or its annotations: {exc}"]) from None
     if step is not None:
@@ -909,10 +992,12 @@ def read_ssp(path: os.PathLike | str, dest: os.PathLike | str | None = None, *,
     if problems:
         raise SspError(problems)
     try:
-        comps = tuple(Component(n, f, ps, every.get(n, 1), sample.get(n)) for n, f, ps in parsed)
+        comps = tuple(Component(n, f, ps, every.get(n, 1), sample.get(n), record.get(n))
+                      for n, f, ps in parsed)
         return System(name=root.get("name", path.stem), components=comps, connections=tuple(connections),
-                      experiment=Experiment(start, stop, h), order=tuple(order),
-                      algorithm=algorithm, description=sys_el.get("description", ""))
+                      experiment=Experiment(start, stop, h, tolerance), order=tuple(order),
+                      algorithm=algorithm, description=sys_el.get("description", ""),
+                      settings=tuple(settings))
     except (SspError, ValueError) as exc:
         raise SspError([f"{where}: {exc}"]) from None
 

@@ -136,3 +136,51 @@ def test_read_member_and_copy_check_the_archive(tmp_path):
     with pytest.raises(ArchiveError, match="'other.xml': no such entry"):
         read_member(ok, "other.xml")
     assert copy_checked(ok, tmp_path / "copy.fmu").read_bytes() == ok.read_bytes()
+
+
+# ---------------------------------------------------------------------------- FMUs the runner extracts
+
+@pytest.fixture(scope="module")
+def reference_fmu(tmp_path_factory):
+    from fmu_support import build_into
+
+    return build_into(tmp_path_factory.getbasetemp(), ["Reference"]) / "Reference.fmu"
+
+
+def _unsafe_copy(src: Path, dst: Path, entry) -> Path:
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for info in zin.infolist():
+            zout.writestr(info, zin.read(info))
+        zout.writestr(entry, b"print('escaped')")
+    return dst
+
+
+@pytest.mark.parametrize("entry, reason", [
+    ("../../evil.py", "outside the archive root"),
+    ("/tmp/eha-absolute-evil.py", "absolute path"),
+    (_info("resources/evil.link", stat.S_IFLNK | 0o777), "symbolic link"),
+], ids=["dotdot", "absolute", "symlink"])
+def test_the_master_refuses_an_unsafe_fmu_before_extracting_anything(reference_fmu, tmp_path, entry, reason):
+    """scenarios.master extracts each FMU with safe_extract: the run fails naming archive and entry."""
+    import dataclasses
+    import tempfile
+
+    from scenarios.loader import Case, Component, Experiment, read_fmu_info
+    from scenarios.master import FmiError, run_case
+
+    name = entry if isinstance(entry, str) else entry.filename
+    evil = _unsafe_copy(reference_fmu, tmp_path / "Evil.fmu", entry)
+    with pytest.raises(ArchiveError, match=reason):           # the loader reads no unsafe FMU either
+        read_fmu_info(evil)
+    info = dataclasses.replace(read_fmu_info(reference_fmu), path=evil)
+    case = Case("evil", {}, Experiment(0.0, 0.01, 1e-3, 1e-6), "gauss-seidel", ("ref",),
+                {"ref": Component("ref", info, {}, {}, ("yd",))}, (), None)
+    temp = Path(tempfile.gettempdir())
+    before = set(temp.glob("eha-Evil-*"))
+    with pytest.raises(FmiError) as err:
+        run_case(case, csv_path=tmp_path / "out" / "evil.csv")
+    text = str(err.value)
+    assert "ref (Reference): extracting the FMU failed" in text
+    assert f"{evil}: entry {name!r}" in text and reason in text
+    assert set(temp.glob("eha-Evil-*")) == before               # the scratch folder is gone again
+    assert not (tmp_path.parent / "evil.py").exists() and not Path("/tmp/eha-absolute-evil.py").exists()

@@ -3,14 +3,15 @@
 Tools run here: libcosim (``libcosimpy``, from the ``.ssp`` and from
 ``OspSystemStructure.xml``), Ecos in process (``ecospy``), ``fmpy.ssp``
 (``simulate_ssp``) and the Ecos command-line simulator ``ecos`` as a native
-(non-Python) host with libpython preloaded. Each is compared with reference
-runs of the same FMUs written here on fmpy's ``FMU2Slave``:
+(non-Python) host with libpython preloaded. Each is compared with
 
-- **Gauss–Seidel**, order controller → plant → reference, grid
-  ``t_k = start + k·h`` (spec section 5; the project's master semantics);
-- **Jacobi** on each tool's own time grid and start: every component reads
-  the outputs of t_k, so the plant integrates [t_k, t_k+1] with the command
-  of the previous sample.
+- **the project's master** (``scenarios.master``, Gauss–Seidel, order
+  controller → plant → reference, grid ``t_k = start + k·h``; spec section 5),
+  run by ``eha run`` on the same exported ``.ssp``;
+- **Jacobi reference runs** of the same FMUs written here on fmpy's
+  ``FMU2Slave`` that copy each tool's own time grid and start: every
+  component reads the outputs of t_k, so the plant integrates [t_k, t_k+1]
+  with the command of the previous sample.
 
 What the tools were found to do (read from their sources, confirmed here):
 
@@ -36,14 +37,9 @@ by at most what the reference moves in one sample, ``v_max·Ts = 2π·f·A·Ts``
 (``std::to_string``), so there "identical" means within 0.5e-6 of each unit
 plus half an ulp of the value.
 
-The Gauss–Seidel reference is written here on ``FMU2Slave`` like the Jacobi
-ones; it has the semantics of ``scenarios.master`` and can be replaced by a
-master run of the same case.
-
-Every run happens in its own subprocess: pythonfmu 0.7's binary cannot
-instantiate the same FMU twice in one process without a work-around (see
-``scenarios/master.py``), libcosim and Ecos load it themselves, and a crash
-in a tool must not take pytest down.
+Every run happens in its own subprocess: libcosim and Ecos load the FMUs'
+pythonfmu binary themselves and unload it while the interpreter still holds
+objects it created, and a crash in a tool must not take pytest down.
 """
 from __future__ import annotations
 
@@ -79,7 +75,7 @@ AMPLITUDE, FREQUENCY = 0.005, 0.1
 ORDER = ("Controller", "Plant", "Reference")
 #: outputs compared (row k = the value after the k-th step, at t_{k+1})
 OUTPUTS = ("Plant.x", "Plant.v", "Plant.p1", "Plant.p2", "Controller.omega", "Reference.yd")
-#: the plant's command input as used in step k (recorded by the reference runs only)
+#: the plant's command input as used in step k (recorded by the master and the reference runs)
 USED_INPUT = "Plant.omega"
 WINDOW = (10.0, 20.0)                     # the paper's steady-state window
 V_MAX_TS = 2 * math.pi * FREQUENCY * AMPLITUDE * STEP   # reference travel in one sample [m]
@@ -91,13 +87,23 @@ WORKER_TIMEOUT = 300
 # ============================================================================ the system
 
 def sine_system(fmu_dir: Path, controller: str) -> System:
-    """The paper's sine case built by hand: reference → controller ↔ plant, 1 ms, 20 s."""
+    """The paper's sine case built by hand: reference → controller ↔ plant, 1 ms, 20 s.
+
+    The record lists (the project's master annotation; the other tools ignore
+    them) make ``eha run`` on the export write the compared signals and the
+    plant's command input.
+    """
+    record = {}
+    for s in OUTPUTS + (USED_INPUT,):
+        comp, var = s.split(".")
+        record.setdefault(comp, []).append(var)
     comps = (
         Component("Reference", fmu_dir / "Reference.fmu",
                   (Parameter("shape", "sine", "String"), Parameter("amplitude", AMPLITUDE),
-                   Parameter("frequency", FREQUENCY))),
-        Component("Controller", fmu_dir / f"{controller}.fmu", sample_time=STEP),
-        Component("Plant", fmu_dir / "EhaPlant.fmu"),
+                   Parameter("frequency", FREQUENCY)), record=record["Reference"]),
+        Component("Controller", fmu_dir / f"{controller}.fmu", sample_time=STEP,
+                  record=record["Controller"]),
+        Component("Plant", fmu_dir / "EhaPlant.fmu", record=record["Plant"]),
     )
     conns = ([Connection("Reference", n, "Controller", n)
               for n in ("yd", "yd_dot", "yd_ddot", "yd_dddot")]
@@ -121,7 +127,7 @@ def _system_to_json(system: System) -> dict:
 
 def _system_from_json(d: dict) -> System:
     comps = tuple(Component(c["name"], Path(c["fmu"]), tuple(Parameter(**p) for p in c["parameters"]),
-                            c["every"], c["sample_time"]) for c in d["components"])
+                            c["every"], c["sample_time"], c["record"]) for c in d["components"])
     return System(d["name"], comps, tuple(Connection(**c) for c in d["connections"]),
                   Experiment(**d["experiment"]), tuple(d["order"]), d["algorithm"], d["description"])
 
@@ -130,13 +136,40 @@ def _system_from_json(d: dict) -> System:
 # Each function below runs in a fresh subprocess (see _run_worker) and returns
 # {signal: array of n_steps values}.
 
+def _master(ssp: str, workdir: str) -> dict:
+    """The project's master on the exported archive: ``eha run X.ssp`` (Gauss–Seidel in its order).
+
+    Row 0 of its CSV holds the outputs after initialization, row k+1 those after
+    the step from t_k; a recorded input (Plant.omega) holds the value set before
+    that step.
+    """
+    from scenarios.cli import main
+    from scenarios.results import read_csv
+
+    out = Path(workdir) / "master-run"
+    code = main(["run", ssp, "--out", str(out), "--no-plots"])
+    if code != 0:
+        raise RuntimeError(f"eha run {ssp} exited with {code}")
+    csvs = list(out.glob("*.csv"))
+    if len(csvs) != 1:
+        raise RuntimeError(f"eha run {ssp}: expected one CSV, got {csvs}")
+    cols, data = read_csv(csvs[0])
+    rec = {s: data[1:, cols.index(s)] for s in OUTPUTS + (USED_INPUT,)}
+    rec["_time"] = data[:, 0]
+    summary = json.loads((out / "summary.json").read_text())
+    rec["_master"] = np.array(summary["metadata"]["master"])
+    return rec
+
+
 def _own(system: System, algorithm: str, grid: str, initial: str) -> dict:
-    """Reference run on fmpy's FMU2Slave: Gauss–Seidel in system.order, or Jacobi.
+    """Jacobi reference run on fmpy's FMU2Slave, copying a tool's time grid and start.
 
     grid: 'computed' (start + k·h), 'nanoseconds' ((start_ns + k·h_ns)/1e9, libcosim),
     'summed' (t += h, Ecos and fmpy.ssp). initial: 'exchange' (outputs after
     initialization are passed on) or 'zero' (every connected input 0.0, fmpy.ssp).
     """
+    if algorithm != "jacobi":
+        raise ValueError("the Gauss–Seidel reference is the project's master (_master)")
     from fmpy import extract
     from fmpy.fmi2 import FMU2Slave
 
@@ -179,18 +212,11 @@ def _own(system: System, algorithm: str, grid: str, initial: str) -> dict:
             # libcosim: integer ns; time = ns / 1e9 and step = t(k+1) - t(k) in doubles
             t = (start_ns + k * h_ns) / 1e9
             dt = (start_ns + (k + 1) * h_ns) / 1e9 - t
-        if algorithm == "gauss-seidel":
-            for name in system.order:
-                read_inputs(name)                  # just before its own step
-                if name == "Plant":
-                    rec[USED_INPUT][k] = used_fmu.getReal([used_vr])[0]
-                inst[name].doStep(t, dt)
-        else:
-            rec[USED_INPUT][k] = used_fmu.getReal([used_vr])[0]
-            for name in system.order:
-                inst[name].doStep(t, dt)
-            for name in system.order:
-                read_inputs(name)
+        rec[USED_INPUT][k] = used_fmu.getReal([used_vr])[0]
+        for name in system.order:
+            inst[name].doStep(t, dt)
+        for name in system.order:
+            read_inputs(name)
         for s in OUTPUTS:
             fmu, vr = where[s]
             rec[s][k] = fmu.getReal([vr])[0]
@@ -303,6 +329,8 @@ def _worker_main(spec_file: str, out_file: str) -> None:
     exp = system.experiment
     if kind == "own":
         rec = _own(system, **spec["options"])
+    elif kind == "master":
+        rec = _master(spec["ssp"], str(Path(out_file).parent))
     elif kind == "libcosim-ssp":
         rec = _libcosim(spec["ssp"], exp.n_steps, "ssp")
     elif kind == "libcosim-osp":
@@ -407,7 +435,7 @@ def _jobs(system: System, ssp: Path, osp: Path) -> dict[str, dict]:
     base = {"system": _system_to_json(system), "ssp": str(ssp), "osp": str(osp)}
     own = lambda **o: dict(base, kind="own", options=o)  # noqa: E731
     return {
-        "own-gs": own(algorithm="gauss-seidel", grid="computed", initial="exchange"),
+        "master": dict(base, kind="master"),
         "own-jacobi-ns": own(algorithm="jacobi", grid="nanoseconds", initial="exchange"),
         "own-jacobi-summed": own(algorithm="jacobi", grid="summed", initial="exchange"),
         "own-jacobi-summed-zero": own(algorithm="jacobi", grid="summed", initial="zero"),
@@ -490,7 +518,9 @@ def test_exports_are_valid(case):
 
 def test_reference_runs_show_the_one_sample_delay_of_jacobi(case):
     """Gauss–Seidel: the plant integrates with the command of the same sample; Jacobi: the previous one."""
-    gs, jac = _get(case, "own-gs"), _get(case, "own-jacobi-ns")
+    gs, jac = _get(case, "master"), _get(case, "own-jacobi-ns")
+    assert str(gs["_master"]) == "gauss-seidel"                  # from the archive's annotation
+    assert np.array_equal(gs["_time"], STEP * np.arange(STOP / STEP + 1))   # t_k = k·h, computed
     u_gs, u_j = gs["Controller.omega"], jac["Controller.omega"]
     assert np.array_equal(gs[USED_INPUT], u_gs)                   # u_k during [t_k, t_k+1]
     assert np.array_equal(jac[USED_INPUT][1:], u_j[:-1])          # u_{k-1} during [t_k, t_k+1]
@@ -524,7 +554,7 @@ def test_tool_reproduces_its_semantics_exactly(case, tool, own):
 @pytest.mark.parametrize("tool", ["libcosim-ssp", "libcosim-osp", "ecos", "fmpy-ssp"])
 def test_tool_vs_gauss_seidel_master_is_the_documented_delay(case, tool):
     """In the paper's window the tool differs from the Gauss–Seidel run by the delay, no more."""
-    got, gs = _get(case, tool), _get(case, "own-gs")
+    got, gs = _get(case, tool), _get(case, "master")
     d = _max_diff(got, gs, window=WINDOW)
     assert 0.0 < d["Plant.x"] <= V_MAX_TS, d
     # the tracking metrics of the paper move by less than the reference travel in one sample
@@ -551,11 +581,11 @@ def test_fmpy_ssp_start_differs_only_in_the_transient(case):
 
 def test_report_figures(case):
     """The comparison figures of docs/interop.md (shown with ``pytest -s -k report_figures``)."""
-    gs = _get(case, "own-gs")
+    gs = _get(case, "master")
     lines = [f"{case.system.name}: max|e| / rms e over {WINDOW} s, GS master: "
              f"{_tracking(gs)[0]:.4g} / {_tracking(gs)[1]:.4g} m"]
     for label in sorted(case.results):
-        if label == "own-gs":
+        if label == "master":
             continue
         rec = case.results[label]
         d_all = _max_diff(rec, gs)

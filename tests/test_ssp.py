@@ -368,3 +368,78 @@ def test_check_system_returns_the_interfaces(fmu_dir):
     ifaces = check_system(sine_system(fmu_dir))
     assert ifaces["Plant"].variables["omega"].unit == "rad/s"
     assert ifaces["Plant"].units["Pa"] == {"kg": 1.0, "m": -1.0, "s": -2.0}
+
+
+# ---------------------------------------------------------------------------- what eha run needs back
+
+def test_tolerance_record_and_settings_survive_the_round_trip(fmu_dir, tmp_path):
+    base = sine_system(fmu_dir)
+    comps = tuple(dataclasses.replace(c, record=("x", "omega") if c.name == "Plant" else ())
+                  for c in base.components)
+    system = dataclasses.replace(base, components=comps,
+                                 experiment=Experiment(0.0, 20.0, 1e-3, tolerance=1e-8),
+                                 settings=(("metrics.kind", "tracking"), ("factor.signal", "sine")))
+    path = export_ssp(system, tmp_path / "s.ssp")
+    assert validate_ssp(path) == []
+    master = _ssd(path).find(f"ssd:DefaultExperiment/ssd:Annotations/ssc:Annotation"
+                             f"[@type='{ANNOTATION_TYPE}']/{{{EHA_NS}}}Master", NS)
+    assert master.get("tolerance") == "1e-08"
+    steps = {s.get("component"): s.get("record") for s in master.findall(f"{{{EHA_NS}}}Step")}
+    assert steps == {"Controller": "", "Plant": "x omega", "Reference": ""}
+    back = read_ssp(path, tmp_path / "x")
+    assert back.experiment.tolerance == 1e-8 and back.settings == system.settings
+    assert back.component("Plant").record == ("x", "omega") and back.component("Reference").record == ()
+    assert read_ssp(export_ssp(base, tmp_path / "b.ssp"), tmp_path / "y").component("Plant").record is None
+
+
+def test_the_data_model_checks_the_new_fields(fmu_dir):
+    s = sine_system(fmu_dir)
+    with pytest.raises(ValueError, match="tolerance must lie in"):
+        Experiment(0.0, 1.0, 1e-3, tolerance=2.0)
+    with pytest.raises(ValueError, match="record names must be non-empty and without spaces"):
+        Component("C", fmu_dir / "Reference.fmu", record=("a b",))
+    with pytest.raises(SspError, match="setting.s. given twice: k"):
+        dataclasses.replace(s, settings=(("k", "1"), ("k", "2")))
+    bad = dataclasses.replace(s, components=tuple(
+        dataclasses.replace(c, record=("nope", "shape")) if c.name == "Reference" else c
+        for c in s.components))
+    with pytest.raises(SspError) as err:
+        check_system(bad)
+    assert "Reference.fmu has no variable 'nope' (in its record list)" in str(err.value)
+    assert "only Real variables can be recorded, 'shape' is String" in str(err.value)
+
+
+def test_a_component_that_fails_is_reported_once(exported, tmp_path):
+    _, path = exported
+    bad = _rewrite(path, tmp_path / "bad.ssp", drop={"resources/EhaPlant.fmu"})
+    err = _refused(bad, tmp_path / "out", "entry 'resources/EhaPlant.fmu': missing")
+    assert len(err.problems) == 1, err.problems          # not once more per connection
+    other = _rewrite(path, tmp_path / "other.ssp",
+                     edit=lambda t: t.replace('startElement="Controller"', 'startElement="Nope"'))
+    _refused(other, tmp_path / "out2", "connection Nope.omega -> Plant.omega: no component 'Nope'")
+
+
+def test_a_nested_fmu_problem_names_the_archive_entry_not_the_extracted_copy(exported, tmp_path):
+    system, path = exported
+    buf = io.BytesIO()
+    with zipfile.ZipFile(system.component("Plant").fmu) as zin, zipfile.ZipFile(buf, "w") as zout:
+        for info in zin.infolist():
+            zout.writestr(info, zin.read(info))
+        zout.writestr("../x.py", b"")
+    bad = _rewrite(path, tmp_path / "bad.ssp", drop={"resources/EhaPlant.fmu"},
+                   add=[("resources/EhaPlant.fmu", buf.getvalue())])
+    err = _refused(bad, tmp_path / "out", f"{bad}: entry 'resources/EhaPlant.fmu' (the FMU of component "
+                                          f"'Plant'): entry '../x.py': path leads outside the archive root")
+    assert str(tmp_path / "out") not in str(err)
+
+
+def test_read_ssp_removes_its_own_temporary_folder_on_failure(exported, tmp_path, monkeypatch):
+    import tempfile
+
+    _, path = exported
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    bad = _rewrite(path, tmp_path / "bad.ssp",
+                   edit=lambda t: t.replace('<ssd:Connector name="q_pump"', '<ssd:Connector name="q_pmp"'))
+    with pytest.raises(SspError):
+        read_ssp(bad)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.ssp"]

@@ -1,0 +1,315 @@
+"""Scenario cases ↔ the neutral SSP system model: ``eha export`` and ``eha run X.ssp``.
+
+:func:`case_to_system` turns a case of a TOML scenario (``scenarios.loader``)
+into a :class:`scenarios.ssp.System`; :func:`system_to_case` does the reverse
+for a system read from an ``.ssp`` archive, so that the runner can run it.
+
+What a case has and SSP 1.0 has not is kept in the project's master
+annotation of the SSD (``scenarios.ssp``, ``org.eha-cosim.master``):
+
+- the relative tolerance (``eha:Master tolerance``);
+- the recorded variables of each component (``eha:Step record``);
+- the metrics and the study factors, as ``eha:Setting`` pairs named
+  ``metrics.kind``, ``metrics.reference``, ``metrics.output``,
+  ``metrics.window`` ("t0 t1"), ``metrics.pressures`` (space separated),
+  ``metrics.step_time`` and ``factor.<factor>`` (the level).
+
+So ``eha run`` on an exported archive runs the case it came from (same
+parameters, grid, tolerance, algorithm, order and record list: the same CSV).
+An archive from another tool without that annotation runs Gauss–Seidel in
+the order of its elements, records every Real output and computes no metrics.
+
+Parameters and the values of unconnected inputs both become start values in
+the component's parameter set (``.ssv``); on the way back a value goes to the
+case's ``inputs`` when the FMU variable is an input, else to ``parameters``.
+A component whose FMU has a Real parameter ``Ts`` in seconds (the project's
+sampled controllers) is exported with that sample time (its value in the case,
+else the FMU's start value); the communication interval must be a multiple of it.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Sequence
+
+from .ssp import (Component, Connection, Experiment, Parameter, SspError, System, check_system,
+                  export_osp, export_ssp, read_ssp)
+
+__all__ = ["case_to_system", "system_to_case", "export_case", "export_scenario", "load_ssp",
+           "ExtractedSsp", "is_ssp", "FORMATS", "DEFAULT_TOLERANCE"]
+
+FORMATS = ("ssp", "osp")
+DEFAULT_TOLERANCE = 1e-6          # the loader's default experiment tolerance
+_METRICS = "metrics."
+_FACTOR = "factor."
+_METRIC_KEYS = ("kind", "reference", "output", "window", "pressures", "step_time")
+
+
+# ============================================================================ case -> system
+
+def _sample_time(comp) -> float | None:
+    """The sample time of a project sampled controller: its Real parameter ``Ts`` [s]."""
+    v = comp.fmu.variables.get("Ts")
+    if v is None or v.type != "Real" or v.causality != "parameter" or v.unit != "s":
+        return None
+    value = comp.parameters.get("Ts", v.start)
+    try:
+        return float(value) if value is not None else None
+    except (TypeError, ValueError):
+        return None
+
+
+def case_to_system(case) -> System:
+    """The neutral system of a scenario case (:class:`scenarios.loader.Case`).
+
+    Raises :class:`SspError` if the case cannot be expressed (a start value of
+    a type SSP parameter sets do not carry here, e.g. an Enumeration).
+    """
+    problems: list[str] = []
+    comps = []
+    for comp in case.components.values():
+        params = []
+        for table in (comp.parameters, comp.inputs):
+            for name, value in table.items():
+                var = comp.fmu.variables[name]
+                try:
+                    params.append(Parameter(name, value, var.type))
+                except ValueError as exc:
+                    problems.append(f"case {case.name}: component {comp.name}: {exc}")
+        comps.append(Component(comp.name, comp.fmu.path, tuple(params), comp.every,
+                               _sample_time(comp), tuple(comp.record)))
+    settings: list[tuple[str, str]] = []
+    m = case.metrics
+    if m is not None:
+        settings += [(_METRICS + "kind", m.kind), (_METRICS + "reference", m.reference),
+                     (_METRICS + "output", m.output)]
+        if m.window is not None:
+            settings.append((_METRICS + "window", f"{m.window[0]!r} {m.window[1]!r}"))
+        if m.pressures:
+            settings.append((_METRICS + "pressures", " ".join(m.pressures)))
+        if m.step_time is not None:
+            settings.append((_METRICS + "step_time", repr(m.step_time)))
+    settings += [(_FACTOR + f, lv) for f, lv in case.factors.items()]
+    if problems:
+        raise SspError(problems)
+    e = case.experiment
+    try:
+        return System(case.name, tuple(comps),
+                      tuple(Connection(c.src, c.src_var, c.dst, c.dst_var) for c in case.connections),
+                      Experiment(e.start, e.stop, e.step, e.tolerance), tuple(case.order),
+                      case.algorithm, case.description, tuple(settings))
+    except ValueError as exc:
+        problems = exc.problems if isinstance(exc, SspError) else [str(exc)]
+        raise SspError([f"case {case.name}: {p}" for p in problems]) from None
+
+
+# ============================================================================ system -> case
+
+def _metrics(settings: dict[str, str], problems: list[str]):
+    from .loader import METRIC_KINDS, MetricsSpec
+
+    keys = {k[len(_METRICS):]: v for k, v in settings.items() if k.startswith(_METRICS)}
+    if not keys:
+        return None
+    for k in keys:
+        if k not in _METRIC_KEYS:
+            problems.append(f"setting {_METRICS}{k}: unknown (known: "
+                            f"{', '.join(_METRICS + x for x in _METRIC_KEYS)})")
+    kind, ref, out = keys.get("kind"), keys.get("reference"), keys.get("output")
+    if kind not in METRIC_KINDS:
+        problems.append(f"setting {_METRICS}kind: must be one of {', '.join(METRIC_KINDS)}, "
+                        f"got {kind!r}")
+    for k, v in (("reference", ref), ("output", out)):
+        if not v or "." not in v:
+            problems.append(f"setting {_METRICS}{k}: must be \"component.variable\", got {v!r}")
+    window = step_time = None
+    try:
+        if "window" in keys:
+            t0, t1 = (float(x) for x in keys["window"].split())
+            if not t1 > t0:
+                raise ValueError("t1 must be greater than t0")
+            window = (t0, t1)
+        if "step_time" in keys:
+            step_time = float(keys["step_time"])
+    except ValueError as exc:
+        problems.append(f"setting {_METRICS}window/step_time: {exc}")
+    pressures = tuple(keys.get("pressures", "").split())
+    if problems:
+        return None
+    return MetricsSpec(kind, ref, out, window, pressures, step_time)
+
+
+def system_to_case(system: System):
+    """A runnable case (:class:`scenarios.loader.Case`) of the system; checks it against its FMUs.
+
+    Raises :class:`SspError` listing every problem: what
+    :func:`scenarios.ssp.check_system` finds, and what the runner cannot do
+    (a connection that is not Real, a recorded or metrics variable that does
+    not exist or is not Real, a constant given a value, a step count that is
+    not a multiple of a component's ``every``).
+    """
+    from .loader import Case
+    from .loader import Component as LComponent
+    from .loader import Connection as LConnection
+    from .loader import Experiment as LExperiment
+    from .loader import read_fmu_info
+
+    check_system(system)
+    problems: list[str] = []
+    exp = system.experiment
+    comps: dict[str, LComponent] = {}
+    for c in system.components:
+        try:
+            info = read_fmu_info(c.fmu)
+        except Exception as exc:                        # fmpy's own reading of the FMU
+            problems.append(f"component {c.name}: cannot read the FMU {c.fmu}: {exc}")
+            continue
+        params, inputs = {}, {}
+        for p in c.parameters:
+            v = info.variables[p.name]
+            if v.variability == "constant":
+                problems.append(f"component {c.name}: {p.name!r} is a constant and cannot be set")
+                continue
+            (inputs if v.causality == "input" else params)[p.name] = p.value
+        record = list(c.record) if c.record is not None else [
+            v.name for v in info.of_causality("output", "Real")]
+        if exp.n_steps % c.every:
+            problems.append(f"component {c.name}: the run's {exp.n_steps} steps are not a multiple "
+                            f"of its every = {c.every}")
+        comps[c.name] = LComponent(c.name, info, params, inputs, tuple(record), c.every)
+    for conn in system.connections:
+        a = comps.get(conn.src)
+        if a is not None and a.fmu.variables[conn.src_var].type != "Real":
+            problems.append(f"connection {conn}: only Real connections can be run, "
+                            f"{conn.src_var!r} is {a.fmu.variables[conn.src_var].type}")
+    settings = dict(system.settings)
+    metrics = _metrics(settings, problems)
+    if metrics is not None:
+        for ref in (metrics.reference, metrics.output, *metrics.pressures):
+            cname, _, var = ref.partition(".")
+            comp = comps.get(cname)
+            v = comp.fmu.variables.get(var) if comp is not None else None
+            if comp is None and cname not in [c.name for c in system.components]:
+                problems.append(f"metrics variable {ref!r}: no component {cname!r}")
+            elif comp is not None and (v is None or v.type != "Real"):
+                problems.append(f"metrics variable {ref!r}: {comp.fmu.model_name} has no Real "
+                                f"variable {var!r}")
+            elif comp is not None and var not in comp.record:       # as the loader does
+                comps[cname] = LComponent(comp.name, comp.fmu, comp.parameters, comp.inputs,
+                                          comp.record + (var,), comp.every)
+        if metrics.step_time is not None and not exp.start <= metrics.step_time < exp.stop:
+            problems.append(f"setting {_METRICS}step_time: {metrics.step_time!r} lies outside the "
+                            f"run [{exp.start!r}, {exp.stop!r})")
+    if problems:
+        raise SspError([f"system {system.name}: {p}" for p in problems])
+    factors = {k[len(_FACTOR):]: v for k, v in settings.items() if k.startswith(_FACTOR)}
+    return Case(system.name, factors,
+                LExperiment(exp.start, exp.stop, exp.step,
+                            exp.tolerance if exp.tolerance is not None else DEFAULT_TOLERANCE),
+                system.algorithm, tuple(system.order), comps,
+                tuple(LConnection(c.src, c.src_var, c.dst, c.dst_var) for c in system.connections),
+                metrics, system.description)
+
+
+# ============================================================================ files
+
+def export_case(case, out_dir: os.PathLike | str, fmt: str = "ssp") -> Path:
+    """Export one case into ``out_dir``: ``<case>.ssp`` or the folder ``<case>/`` with
+    ``OspSystemStructure.xml`` and the FMUs. Returns the archive or the XML file."""
+    if fmt not in FORMATS:
+        raise ValueError(f"format must be one of {', '.join(FORMATS)}, got {fmt!r}")
+    system = case_to_system(case)
+    out_dir = Path(out_dir)
+    if fmt == "ssp":
+        return export_ssp(system, out_dir / f"{case.name}.ssp")
+    return export_osp(system, out_dir / case.name)
+
+
+def export_scenario(scenario, out_dir: os.PathLike | str, fmt: str = "ssp",
+                    cases: Sequence[str] | None = None) -> list[Path]:
+    """Export every case (or the named ones) of a loaded scenario; return the files written.
+
+    Every case is converted first, so a scenario with a case that cannot be
+    exported writes nothing (:class:`SspError` lists every problem).
+    """
+    chosen = [c for c in scenario.cases if not cases or c.name in cases]
+    problems = []
+    for c in chosen:
+        try:
+            case_to_system(c)
+        except SspError as exc:
+            problems += exc.problems
+    if problems:
+        raise SspError(problems)
+    return [export_case(c, out_dir, fmt) for c in chosen]
+
+
+def load_ssp(path: os.PathLike | str, dest: os.PathLike | str):
+    """Read the SSP archive ``path`` as a one-case :class:`scenarios.loader.Scenario`.
+
+    The archive is checked and extracted into ``dest`` (:func:`scenarios.ssp.read_ssp`);
+    every problem raises :class:`SspError` naming the archive and the entry.
+    """
+    from .loader import Scenario
+
+    path = Path(path)
+    system = read_ssp(path, dest)
+    try:
+        case = system_to_case(system)
+    except SspError as exc:
+        raise SspError([f"{path}: entry 'SystemStructure.ssd': {p}" for p in exc.problems]) from None
+    sha = hashlib.sha256(path.read_bytes()).hexdigest()
+    return Scenario(system.name, path, sha, system.description, [case],
+                    {f: [lv] for f, lv in case.factors.items()})
+
+
+class ExtractedSsp:
+    """``with ExtractedSsp(path, parent) as scenario:`` — the archive's one-case scenario,
+    extracted into a fresh hidden folder under ``parent`` that is removed on exit
+    (and at once if the archive is refused; ``parent`` is removed too if this
+    created it and it is left empty)."""
+
+    def __init__(self, path: os.PathLike | str, parent: os.PathLike | str | None = None):
+        self.path = Path(path)
+        self.parent = Path(parent) if parent is not None else None
+        self.dest: Path | None = None
+        self._made: list[Path] = []
+
+    def __enter__(self):
+        if self.parent is None:
+            self.dest = Path(tempfile.mkdtemp(prefix="eha-ssp-"))
+        else:
+            missing = []
+            p = self.parent
+            while not p.exists():
+                missing.append(p)
+                p = p.parent
+            self.parent.mkdir(parents=True, exist_ok=True)
+            self._made = missing
+            self.dest = Path(tempfile.mkdtemp(prefix=f".eha-ssp-{self.path.stem}-", dir=self.parent))
+        try:
+            return load_ssp(self.path, self.dest)
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self) -> None:
+        if self.dest is not None:
+            shutil.rmtree(self.dest, ignore_errors=True)
+            self.dest = None
+        for p in self._made:                      # innermost first
+            try:
+                p.rmdir()
+            except OSError:
+                break
+        self._made = []
+
+    def __exit__(self, *exc) -> None:
+        self.close()          # the folders it created stay if they hold results
+
+
+def is_ssp(path: os.PathLike | str) -> bool:
+    return Path(path).suffix.lower() == ".ssp"
