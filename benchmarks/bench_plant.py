@@ -134,7 +134,7 @@ class bench_fmu:
             fmu.doStep(currentCommunicationPoint=n * H, communicationStepSize=H)
             out[n + 1] = fmu.getReal(y_refs)
         fmu.terminate()
-        fmu.fmi2FreeInstance(fmu.component)  # no dlclose: see scenarios.master.shared_callbacks
+        fmu.fmi2FreeInstance(fmu.component)  # the library stays loaded for later runs
         return out
 
     def close(self):

@@ -135,7 +135,7 @@ def run_fmu(fmu: Path, experiment: Experiment, inputs: Mapping[str, np.ndarray] 
         raise CompatError(f"{fmu}: running the FMU failed: {exc}") from exc
     finally:
         try:
-            slave.fmi2FreeInstance(slave.component)  # no dlclose: see shared_callbacks
+            slave.fmi2FreeInstance(slave.component)  # the library stays loaded for later runs
         except Exception:  # noqa: BLE001 - already failed; keep the first error
             pass
     return out_names, result

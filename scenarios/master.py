@@ -222,9 +222,10 @@ def _logger() -> _Log:
 def shared_callbacks():
     """The process-wide FMI callbacks struct, for any code that instantiates FMUs.
 
-    Free such instances with ``fmi2FreeInstance`` only (no ``freeLibrary``):
-    unloading PythonFMU 0.7's binary in a Python host corrupts the heap now and
-    then (measured: 9 of 100 runs aborted under load, 0 of 100 without dlclose).
+    One struct for the process, because PythonFMU 0.7 keeps a freed instance's
+    callbacks; its variadic logger goes through fmpy's C proxy (a plain ctypes
+    callback called variadically corrupted the host's heap now and then).
+    Free such instances with ``fmi2FreeInstance``; the library can stay loaded.
     """
     global _LOGGER
     if _LOGGER is None:

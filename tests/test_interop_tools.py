@@ -224,7 +224,7 @@ def _own(system: System, algorithm: str, grid: str, initial: str) -> dict:
             t += h
     for fmu in inst.values():
         fmu.terminate()
-        fmu.fmi2FreeInstance(fmu.component)  # no dlclose: see shared_callbacks
+        fmu.fmi2FreeInstance(fmu.component)  # the library stays loaded for later runs
     return rec
 
 
