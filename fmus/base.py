@@ -221,7 +221,8 @@ class CoreSlave(Fmi2Slave):
             v = self._vals
             n_in = self._n_in
             u = v[:n_in]  # inputs have value references 0 .. n_in-1, outputs the next ones
-            if not all(map(_isfinite, u)):
+            total = sum(u)
+            if total - total != 0.0 and not all(map(_isfinite, u)):  # a NaN or inf somewhere
                 i = next(i for i, x in enumerate(u) if not _isfinite(x))
                 self._fail("fmi2DoStep", f"input {self.specs[i].name} is not finite ({u[i]!r})",
                            enter_error=False)
@@ -229,7 +230,8 @@ class CoreSlave(Fmi2Slave):
             core = self.core
             core.step(current_time, step_size, *u)
             outs = core.outputs(*u)
-            if not all(map(_isfinite, outs)):
+            total = sum(outs)
+            if total - total != 0.0 and not all(map(_isfinite, outs)):
                 i = next(i for i, x in enumerate(outs) if not _isfinite(x))
                 raise ArithmeticError(f"output {self.specs[n_in + i].name} is not finite ({outs[i]!r})")
             v[n_in:self._n_io] = outs
