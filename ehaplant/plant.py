@@ -72,7 +72,7 @@ class Plant:
 
     def set_tolerance(self, rtol: float) -> None:
         if not (math.isfinite(rtol) and 0 < rtol < 1):
-            raise ValueError(f"relative tolerance must be in (0, 1), got {rtol!r}")
+            raise ValueError(f"relative tolerance rtol must be in (0, 1), got {rtol!r}")
         self.rtol = float(rtol)
         self.atol = tuple(self.rtol * s for s in STATE_SCALE)
 

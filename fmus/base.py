@@ -137,7 +137,8 @@ class CoreSlave(Fmi2Slave):
             cause = f"{type(cause).__name__}: {cause}"
         msg = (f"{self.modelName} instance '{self.instance_name}': {call} at t={self._time!r} s "
                f"failed: {cause}")
-        self._error_text = msg
+        if self._phase != _ERROR:  # a refused do-step names the first cause
+            self._error_text = msg
         if enter_error:
             self._phase = _ERROR
         self.log(msg, status=Fmi2Status.error)
@@ -246,6 +247,9 @@ class CoreSlave(Fmi2Slave):
         try:
             if self._phase == _TERMINATED:
                 self._warn("fmi2Terminate", "already terminated")
+            elif self._phase == _INSTANTIATED:
+                self._fail("fmi2Terminate", "not allowed before initialization", enter_error=False)
+                self._phase = _TERMINATED
             elif self._phase != _ERROR:
                 self._phase = _TERMINATED
         except Exception as exc:  # noqa: BLE001
@@ -342,18 +346,25 @@ class CoreSlave(Fmi2Slave):
 
     def _get_fmu_state(self):
         try:
-            return copy.deepcopy({k: getattr(self, k) for k in self._STATE_KEYS})
+            state = copy.deepcopy({k: getattr(self, k) for k in self._STATE_KEYS})
+            state["model"] = self.modelName
+            return state
         except Exception as exc:  # noqa: BLE001
             self._fail("fmi2GetFMUstate", exc, enter_error=False)
             return {}
 
     def _set_fmu_state(self, state):
         try:
-            if not isinstance(state, dict) or set(state) != set(self._STATE_KEYS):
+            if not isinstance(state, dict) or set(state) != set(self._STATE_KEYS) | {"model"}:
                 self._fail("fmi2SetFMUstate", "not a state of this FMU", enter_error=False)
                 return
+            if state["model"] != self.modelName or len(state["_vals"]) != len(self._vals):
+                self._fail("fmi2SetFMUstate", f"a state of {state['model']}, not of {self.modelName}",
+                           enter_error=False)
+                return
             for key, value in copy.deepcopy(state).items():
-                setattr(self, key, value)
+                if key != "model":
+                    setattr(self, key, value)
         except Exception as exc:  # noqa: BLE001
             self._fail("fmi2SetFMUstate", exc, enter_error=False)
 

@@ -166,6 +166,7 @@ class _Log:
         from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
                                fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
         self.messages: dict[str, deque] = {}
+        self.sinks: dict[str, list] = {}        # instance name -> list of (status, text)
         self.warnings: list[str] = []
         self.errors: dict[str, list[str]] = {}
         self.callbacks = fmi2CallbackFunctions()
@@ -185,6 +186,9 @@ class _Log:
             text = message.decode("utf-8", "replace") if message else ""
             label = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
             line = f"[{label}] {text}"
+            sink = self.sinks.get(name)
+            if sink is not None:
+                sink.append((status, text))
             self.messages.setdefault(name, deque(maxlen=_LOG_KEEP)).append(line)
             if status == 1:
                 self.warnings.append(f"{name}: {text}")
@@ -219,11 +223,17 @@ def _logger() -> _Log:
     return _LOGGER
 
 
+def subscribe(instance_name: str, sink: list) -> None:
+    """Append every later log message of ``instance_name`` to ``sink`` as (status, text)."""
+    shared_callbacks()
+    _LOGGER.sinks[instance_name] = sink
+
+
 def shared_callbacks():
     """The process-wide FMI callbacks struct, for any code that instantiates FMUs.
 
-    One struct for the process, because PythonFMU 0.7 keeps a freed instance's
-    callbacks; its variadic logger goes through fmpy's C proxy (a plain ctypes
+    One struct for the process, because PythonFMU 0.7 keeps the callbacks of the
+    first instance in a process for every later one; its variadic logger goes through fmpy's C proxy (a plain ctypes
     callback called variadically corrupted the host's heap now and then).
     Free such instances with ``fmi2FreeInstance``; the library can stay loaded.
     """

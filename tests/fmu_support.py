@@ -1,14 +1,13 @@
 """Helpers for tests that drive the project's FMUs through fmpy."""
 from __future__ import annotations
 
-import ctypes
 import shutil
 from pathlib import Path
 
 from fmpy import extract, read_model_description
-from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE
-from fmpy.fmi2 import calloc, free
-from fmpy.logging import addLoggerProxy
+from fmpy.fmi2 import FMU2Slave
+
+from scenarios.master import shared_callbacks, subscribe
 
 
 def build_into(tmp_root: Path, names=None) -> Path:
@@ -20,27 +19,10 @@ def build_into(tmp_root: Path, names=None) -> Path:
     return dest
 
 
-# One callbacks struct for the process, routing messages by instance name:
-# PythonFMU 0.7's binary keeps the callbacks of a freed instance. The logger is
-# variadic (printf-style): it must go through fmpy's proxy, which formats the
-# message in C -- a plain ctypes callback called variadically corrupted the heap
-# of the host (measured: 2-5 of 20 subprocess runs aborted at exit without the
-# proxy, 0 of 130 with it).
-_ROUTES: dict[str, list] = {}
-
-
-def _log(env, inst, status, category, message):
-    sink = _ROUTES.get(inst.decode() if inst else "")
-    if sink is not None:
-        sink.append((status, message.decode() if message else ""))
-
-
-_LOGGER = fmi2CallbackLoggerTYPE(_log)
-_CALLBACKS = fmi2CallbackFunctions()
-_CALLBACKS.logger = _LOGGER
-_CALLBACKS.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-_CALLBACKS.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-addLoggerProxy(ctypes.byref(_CALLBACKS))  # formats the printf-style message in C
+# One callbacks struct for the process: PythonFMU 0.7's binary keeps the callbacks
+# of the first instance of a process for every later one, so tests use the master's
+# (whose variadic logger goes through fmpy's C proxy; a plain ctypes callback called
+# variadically corrupted the host's heap now and then) and subscribe by instance name.
 
 
 class Instance:
@@ -51,10 +33,10 @@ class Instance:
         self.unzip = unzip or extract(str(fmu))
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
         self.messages: list[tuple[int, str]] = []
-        _ROUTES[name] = self.messages
+        subscribe(name, self.messages)
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip,
                              modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
-        self.fmu.instantiate(loggingOn=True, callbacks=_CALLBACKS)
+        self.fmu.instantiate(loggingOn=True, callbacks=shared_callbacks())
 
     def init(self, start=0.0, **params):
         self.fmu.setupExperiment(startTime=start, tolerance=1e-6)
