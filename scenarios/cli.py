@@ -446,8 +446,14 @@ def add_compat_parser(sub) -> argparse.ArgumentParser:
 # ============================================================================ the parser
 
 #: one function per subcommand, in the order of the help text
+def add_sweep_parser(sub):
+    from .sweep import add_sweep_parser as add
+
+    return add(sub)
+
+
 SUBCOMMANDS: list[Callable] = [add_build_parser, add_run_parser, add_check_parser,
-                               add_export_parser, add_compat_parser]
+                               add_export_parser, add_compat_parser, add_sweep_parser]
 
 
 class _Parser(argparse.ArgumentParser):

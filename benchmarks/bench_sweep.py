@@ -1,0 +1,244 @@
+"""Speed of a sweep: cases per second serial, on 2 local workers and on a Dask LocalCluster.
+
+One sweep of 64 cases (PID, FPID, LFC and FLFC on 16 plants: mass and bulk modulus
+drawn around the nominal; the 5 mm / 0.1 Hz sine for 4 s at tolerance 1e-6, about 0.4 s a
+case on one idle core) runs three ways in one process, one after the other:
+
+- ``serial``: every case in this process;
+- ``local``: 2 local worker processes (``eha sweep --workers 2``);
+- ``dask``: a ``dask.distributed.LocalCluster`` of 2 worker processes, one thread each
+  (``eha sweep --scheduler local --workers 2``).
+
+Cases per second are counted from the first task handed out to the last result
+received (``run``); starting and warming up the workers is reported apart (``startup``),
+and so is the whole call. The CPU time of this process and of its (joined) worker
+processes is measured too: ``cpu_per_case`` shows what the backend itself costs, and
+``cpu_share`` = CPU time / (wall time × workers) how much of the cores the sweep got —
+below 1 when other processes compete for them. Reported: ``local / serial`` (goal ≥ 1.8 on 2 cores) and
+``dask / local`` (goal ≥ 0.9), for each of ``--repeat`` rounds and for the best run of each
+mode, with the load average (the machine may be shared: other processes' load shows up
+as a lower speed-up). Each round first measures what the machine itself gives: 2
+independent busy loops run at once against one alone (on this project's VM, 2 virtual
+CPUs give about 1.4×, not 2×); the sweep's speed-up is also reported as a fraction of
+that. The three ways must give byte-identical results.
+
+    python benchmarks/bench_sweep.py [--repeat 1] [--cases 64] [--stop 4] [--fmu-dir DIR]
+
+Writes benchmarks/results/sweep.json.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import resource
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from scenarios.results import write_json_atomic                 # noqa: E402
+from scenarios.sweep import run_sweep                           # noqa: E402
+from scenarios.sweep_spec import load_sweep                     # noqa: E402
+
+SCENARIO = """\
+name = "bench-sweep"
+connections = [
+    "reference.yd -> controller.yd", "reference.yd_dot -> controller.yd_dot",
+    "reference.yd_ddot -> controller.yd_ddot", "reference.yd_dddot -> controller.yd_dddot",
+    "plant.x -> controller.x", "plant.v -> controller.v", "plant.a -> controller.a",
+    "plant.p1 -> controller.p1", "plant.p2 -> controller.p2", "controller.omega -> plant.omega",
+]
+
+[experiment]
+stop = {stop}
+step = 1e-3
+tolerance = 1e-6
+
+[master]
+order = ["controller", "plant", "reference"]
+
+[components.plant]
+fmu = "EhaPlant"
+parameters = {{ rtol = 1e-6 }}
+inputs = {{ F_load = 0.0 }}
+record = ["x", "p1", "p2"]
+
+[components.controller]
+fmu = "PidController"
+
+[components.reference]
+fmu = "Reference"
+parameters = {{ shape = "sine", amplitude = 0.005, frequency = 0.1 }}
+record = ["yd"]
+
+[metrics]
+kind = "tracking"
+reference = "reference.yd"
+output = "plant.x"
+window = [{w0}, {stop}]
+pressures = ["plant.p1", "plant.p2"]
+
+[study]
+case_name = "{{controller}}"
+[study.factors.controller.PID]
+components.controller.fmu = "PidController"
+[study.factors.controller.FPID]
+components.controller.fmu = "FuzzyPidController"
+[study.factors.controller.LFC]
+components.controller.fmu = "LfcController"
+[study.factors.controller.FLFC]
+components.controller.fmu = "FlfcController"
+
+[sweep]
+samples = {samples}
+seed = 64
+[sweep.parameters.mass]
+name = "m_p"
+distribution = "uniform"
+low = 16.0
+high = 24.0
+[sweep.parameters.bulk_modulus]
+name = "beta_e"
+distribution = "log-uniform"
+low = 1.6e8
+high = 2.8e8
+"""
+
+
+def _load() -> list[float]:
+    return [round(x, 2) for x in os.getloadavg()]
+
+
+_BURN = "x = 0\nfor i in range(%d):\n    x += i\n"
+
+
+def machine_capacity(workers: int, loops: int = 40_000_000) -> dict:
+    """Throughput of ``workers`` independent busy loops run at once, relative to one alone.
+
+    On a machine with ``workers`` free cores this is ``workers``; virtual CPUs that
+    share a physical core, or other processes, make it less. It bounds the speed-up
+    any parallel backend can reach on this machine at this moment.
+    """
+    import subprocess
+
+    def run(n: int) -> float:
+        t0 = time.perf_counter()
+        procs = [subprocess.Popen([sys.executable, "-c", _BURN % loops]) for _ in range(n)]
+        for p in procs:
+            p.wait()
+        return time.perf_counter() - t0
+
+    one = run(1)
+    many = run(workers)
+    return {"one_s": one, "parallel_s": many, "speedup": workers * one / many}
+
+
+def _cpu() -> float:
+    """CPU seconds of this process and of its terminated, joined child processes."""
+    s, c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return s.ru_utime + s.ru_stime + c.ru_utime + c.ru_stime
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=1, help="rounds of the three runs")
+    ap.add_argument("--cases", type=int, default=64, help="cases (a multiple of 4)")
+    ap.add_argument("--stop", type=float, default=4.0, help="simulated seconds per case")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--fmu-dir", default=None, help="project FMUs (default: build if stale)")
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "sweep.json"))
+    args = ap.parse_args(argv)
+    if args.cases % 4:
+        ap.error("--cases must be a multiple of 4 (4 controllers per plant)")
+
+    if args.fmu_dir:
+        fmu_dir = Path(args.fmu_dir)
+    else:
+        from fmus.build import build_all, stale
+        from scenarios.loader import project_fmu_dir
+        fmu_dir = project_fmu_dir()
+        todo = stale(fmu_dir)
+        if todo:
+            print(f"building {', '.join(todo)} ...", file=sys.stderr)
+            build_all(fmu_dir, names=todo)
+
+    tmp = Path(tempfile.mkdtemp(prefix="eha-bench-sweep-"))
+    scenario = tmp / "bench.toml"
+    scenario.write_text(SCENARIO.format(stop=args.stop, w0=args.stop / 2,
+                                        samples=args.cases // 4), encoding="utf-8")
+    sweep = load_sweep(scenario, fmu_dir=fmu_dir)
+    modes = [("serial", dict(workers=1)),
+             ("local", dict(workers=args.workers)),
+             ("dask", dict(workers=args.workers, scheduler="local"))]
+    rounds = []
+    reference = None
+    for r in range(args.repeat):
+        cap = machine_capacity(args.workers)
+        print(f"round {r + 1}  machine: {args.workers} busy loops at once run "
+              f"{cap['speedup']:.2f}x one alone", flush=True)
+        row = {"machine_speedup": cap}
+        for mode, kw in modes:
+            out = tmp / f"{mode}-{r}"
+            load0 = _load()
+            cpu0 = _cpu()
+            t0 = time.perf_counter()
+            run = run_sweep(sweep, out, stream=None, plots=False, **kw)
+            wall = time.perf_counter() - t0
+            cpu = _cpu() - cpu0
+            files = (out / "results.csv").read_bytes(), (out / "summary.json").read_bytes()
+            if reference is None:
+                reference = files
+            identical = files == reference
+            row[mode] = {"cases": run.ran, "workers": run.info.workers,
+                         "run_s": run.info.run_s, "startup_s": run.info.startup_s,
+                         "wall_s": wall, "cases_per_s": run.ran / run.info.run_s,
+                         "cases_per_s_wall": run.ran / wall, "failed": len(run.failed),
+                         "identical_to_first": identical, "cpu_s": cpu,
+                         "cpu_per_case_s": cpu / run.ran,
+                         "cpu_share": cpu / (wall * run.info.workers),
+                         "load_before": load0, "load_after": _load()}
+            print(f"round {r + 1}  {mode:6s}  {row[mode]['cases_per_s']:6.2f} cases/s "
+                  f"(run {run.info.run_s:6.2f} s, startup {run.info.startup_s:5.2f} s, "
+                  f"{row[mode]['cases_per_s_wall']:5.2f} cases/s overall)  "
+                  f"CPU {cpu / run.ran:5.3f} s/case, share {row[mode]['cpu_share']:4.2f}  "
+                  f"load {load0[0]:.2f} -> {row[mode]['load_after'][0]:.2f}"
+                  + ("" if identical else "  RESULTS DIFFER"), flush=True)
+        row["local_over_serial"] = row["local"]["cases_per_s"] / row["serial"]["cases_per_s"]
+        row["dask_over_local"] = row["dask"]["cases_per_s"] / row["local"]["cases_per_s"]
+        row["local_over_serial_vs_machine"] = row["local_over_serial"] / cap["speedup"]
+        print(f"round {r + 1}  local/serial {row['local_over_serial']:.2f} (goal >= 1.8; "
+              f"{100 * row['local_over_serial_vs_machine']:.0f} % of the machine's "
+              f"{cap['speedup']:.2f})   dask/local {row['dask_over_local']:.2f} (goal >= 0.9)",
+              flush=True)
+        rounds.append(row)
+
+    best = {m: max(rd[m]["cases_per_s"] for rd in rounds) for m, _ in modes}
+    result = {
+        "benchmark": "sweep",
+        "cases": args.cases, "stop_s": args.stop, "tolerance": 1e-6,
+        "workers": args.workers,
+        "rounds": rounds,
+        "best_cases_per_s": best,
+        "best_local_over_serial": best["local"] / best["serial"],
+        "best_dask_over_local": best["dask"] / best["local"],
+        "machine_speedup": [rd["machine_speedup"]["speedup"] for rd in rounds],
+        "all_identical": all(rd[m]["identical_to_first"] for rd in rounds for m, _ in modes),
+        "goals": {"local_over_serial": 1.8, "dask_over_local": 0.9},
+        "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
+                    "python": platform.python_version()},
+    }
+    print(f"best: serial {best['serial']:.2f}, local {best['local']:.2f}, dask "
+          f"{best['dask']:.2f} cases/s; local/serial {result['best_local_over_serial']:.2f}, "
+          f"dask/local {result['best_dask_over_local']:.2f}; identical results: "
+          f"{result['all_identical']}")
+    write_json_atomic(Path(args.out), result)
+    print(f"wrote {args.out}")
+    return 0 if result["all_identical"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,489 @@
+"""Robustness studies: a scenario's cases over many plants — parameter sweeps and Monte Carlo.
+
+    eha sweep scenarios/robustness.toml                      # local worker processes
+    eha sweep scenarios/robustness.toml --scheduler local    # a Dask LocalCluster
+    eha sweep scenarios/robustness.toml --scheduler tcp://host:8786
+    eha sweep scenarios/robustness.toml --resume             # finish an interrupted sweep
+
+The ``[sweep]`` section of a scenario (:mod:`scenarios.sweep_spec`) names the
+parameters to vary and the cases to run; :func:`run_sweep` runs every case
+(:mod:`scenarios.sweep_exec`: here, on local processes or on Dask) and
+streams each result to ``OUT/cases.jsonl`` as it arrives, one line per case.
+An interrupted sweep keeps what finished; ``--resume`` runs only the cases
+missing from that file. A case that fails (an FMU error, a diverging plant,
+a crashed worker) is recorded with its message and the others go on.
+
+Output folder (default ``results/<scenario name>/``):
+
+| file | content |
+|---|---|
+| ``sweep.json`` | what the sweep runs: scenario file and sha256, FMU GUIDs, seed, parameters, number of cases, and a digest of the base cases and every case's values (``--resume`` checks it; comments in the file do not count) |
+| ``cases.jsonl`` | one JSON record per finished case, in the order they finished (with wall time and worker) |
+| ``results.csv`` | one row per case in sweep order: swept values, status, metrics, error |
+| ``summary.json`` | per base case (controller × signal) the failures and min/median/p95/max of every metric; η per point for the study's compare pairs |
+| ``summary.md`` | the table printed on the terminal |
+| ``box_<metric>.png``, ``vs_parameters_<metric>.png`` | the metric per controller; the metric against each swept parameter |
+| ``run.json`` | how each session ran: backend, workers, cases run, cases/s, load average |
+
+``results.csv`` and ``summary.json`` depend on the cases' results only: the
+same seed gives the same files byte for byte, serial or parallel, in one
+session or resumed.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time as _time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+from typing import TYPE_CHECKING
+
+from .sweep_exec import ExecInfo, SweepError
+
+if TYPE_CHECKING:                      # imported where used: `eha --help` stays light
+    from .sweep_spec import Sweep
+
+__all__ = ["run_sweep", "SweepRun", "SweepProgress", "read_records", "SweepError",
+           "add_sweep_parser", "cmd_sweep", "main"]
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD, EXIT_INTERRUPTED = 0, 1, 2, 130
+RECORDS = "cases.jsonl"
+MANIFEST = "sweep.json"
+
+
+# ----------------------------------------------------------------------------- progress
+
+class SweepProgress:
+    """A progress bar on a text stream: cases done, failed, rate and ETA.
+
+    On a terminal the line is rewritten in place; otherwise a line is printed
+    every ``interval`` seconds and at the end. Dependency-free.
+    """
+
+    def __init__(self, stream: TextIO | None, label: str, total: int, done: int = 0,
+                 failed: int = 0, interval: float | None = None, width: int = 28):
+        self.stream = stream
+        self.label = label
+        self.total = total
+        self.done0 = self.done = done
+        self.failed = failed
+        self.width = width
+        self.tty = bool(stream is not None and getattr(stream, "isatty", lambda: False)())
+        self.interval = interval if interval is not None else (0.2 if self.tty else 10.0)
+        self.t0 = _time.perf_counter()
+        self.last = -1e9
+        self.shown: int | None = None          # self.done when last shown
+
+    def text(self) -> str:
+        frac = self.done / self.total if self.total else 1.0
+        fill = int(round(frac * self.width))
+        ran = self.done - self.done0
+        elapsed = _time.perf_counter() - self.t0
+        rate = ran / elapsed if ran and elapsed > 0 else 0.0
+        left = self.total - self.done
+        eta = _hms(left / rate) if rate > 0 else ("0:00" if not left else "--:--")
+        return (f"{self.label} [{'#' * fill}{'.' * (self.width - fill)}] "
+                f"{self.done}/{self.total} done, {self.failed} failed, "
+                f"{rate:.2f} cases/s, ETA {eta}")
+
+    def update(self, record: dict | None = None) -> None:
+        if record is not None:
+            self.done += 1
+            self.failed += record.get("status") != "ok"
+        if self.stream is None:
+            return
+        now = _time.perf_counter()
+        if now - self.last < self.interval and self.done < self.total:
+            return
+        self.last = now
+        self.shown = self.done
+        self.stream.write(("\r\x1b[K" if self.tty else "") + self.text()
+                          + ("" if self.tty else "\n"))
+        self.stream.flush()
+
+    def finish(self) -> None:
+        """End the bar: the final state on its own line."""
+        if self.stream is None:
+            return
+        if self.tty:
+            if self.shown is not None:
+                self.stream.write("\r\x1b[K" + self.text() + "\n")
+        elif self.shown != self.done and self.done != self.done0:
+            self.stream.write(self.text() + "\n")
+        self.stream.flush()
+
+
+def _hms(s: float) -> str:
+    s = int(round(s))
+    h, m = divmod(s, 3600)
+    m, sec = divmod(m, 60)
+    return f"{h}:{m:02d}:{sec:02d}" if h else f"{m}:{sec:02d}"
+
+
+# ----------------------------------------------------------------------------- records
+
+def read_records(path: Path) -> dict[int, dict]:
+    """The records of ``cases.jsonl``: index -> record.
+
+    A last line without its newline (the writer was killed mid-line) is cut
+    off the file; its case counts as not run. A duplicate index keeps the
+    first record.
+    """
+    path = Path(path)
+    if not path.is_file():
+        return {}
+    data = path.read_bytes()
+    records: dict[int, dict] = {}
+    pos, lineno = 0, 0
+    while pos < len(data):
+        nl = data.find(b"\n", pos)
+        if nl < 0:                                   # torn last line
+            with open(path, "r+b") as f:
+                f.truncate(pos)
+            break
+        lineno += 1
+        line = data[pos:nl]
+        pos = nl + 1
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+            index = int(rec["index"])
+        except (ValueError, KeyError, TypeError) as exc:
+            raise SweepError(f"{path}:{lineno}: not a case record ({exc}); the file is "
+                             "damaged") from None
+        records.setdefault(index, rec)
+    return records
+
+
+class _RecordWriter:
+    """Appends one JSON line per case and flushes it: what finished is on disk."""
+
+    def __init__(self, path: Path, expected: dict[int, str], done: dict[int, dict]):
+        self.f = open(path, "a", encoding="utf-8", newline="\n")
+        self.expected = expected
+        self.done = done
+
+    def write(self, rec: dict) -> bool:
+        from .results import jsonable
+
+        index = rec["index"]
+        if index in self.done or self.expected.get(index) != rec.get("case"):
+            return False                             # a duplicate or a stranger: ignore
+        self.done[index] = rec
+        self.f.write(json.dumps(jsonable(rec), allow_nan=False, separators=(",", ":")) + "\n")
+        self.f.flush()
+        return True
+
+    def close(self) -> None:
+        self.f.close()
+
+
+# ----------------------------------------------------------------------------- a sweep
+
+@dataclass
+class SweepRun:
+    """The outcome of :func:`run_sweep`."""
+
+    sweep: Sweep
+    out_dir: Path
+    records: dict[int, dict]
+    summary: dict[str, Any] | None          # None when the sweep is incomplete
+    table: str
+    ran: int                                # cases run in this session
+    resumed: int                            # cases found done in the folder
+    info: ExecInfo
+    figures: list[Path] = field(default_factory=list)
+
+    @property
+    def failed(self) -> list[str]:
+        return [r["case"] for _, r in sorted(self.records.items()) if r["status"] != "ok"]
+
+    @property
+    def complete(self) -> bool:
+        return len(self.records) == len(self.sweep.cases)
+
+
+def _prepare_folder(sweep: Sweep, out_dir: Path, resume: bool) -> dict[int, dict]:
+    from .results import jsonable
+
+    manifest = out_dir / MANIFEST
+    records_path = out_dir / RECORDS
+    if not (manifest.exists() or records_path.exists()):
+        return {}
+    if not resume:
+        raise SweepError(f"{out_dir} already holds a sweep: add --resume to run only its "
+                         "missing cases, or choose another --out")
+    try:
+        old = json.loads(manifest.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise SweepError(f"{manifest}: cannot read it ({exc}); cannot resume") from None
+    if old.get("sweep_digest") != sweep.digest:
+        what = [k for k in ("fmu_guids", "seed", "samples", "n_cases", "parameters",
+                            "base_cases", "scenario_sha256")
+                if old.get(k) != jsonable(sweep.describe()).get(k)]
+        raise SweepError(f"{out_dir} holds another sweep (it differs in "
+                         f"{', '.join(what) or 'its cases'}): cannot resume it with "
+                         f"{sweep.scenario.path}; choose another --out")
+    return read_records(records_path)
+
+
+def run_sweep(sweep: Sweep, out_dir: Path, *, workers: int = 1, scheduler: str | None = None,
+              resume: bool = False, stream: TextIO | None = sys.stderr, plots: bool = True,
+              progress_interval: float | None = None) -> SweepRun:
+    """Run the missing cases of ``sweep`` into ``out_dir``, then write the summary and plots.
+
+    Parameters
+    ----------
+    workers : 1 runs the cases in this process, N > 1 on N local worker
+        processes; with ``scheduler="local"`` the size of the Dask LocalCluster.
+    scheduler : None (no Dask), ``"local"`` (start a Dask LocalCluster) or the
+        address of a running Dask scheduler.
+    resume : continue the sweep already in ``out_dir`` (the same cases): run
+        only the cases that have no record. Without it an ``out_dir`` that
+        holds a sweep is refused.
+
+    Raises
+    ------
+    SweepError
+        when ``out_dir`` holds another sweep or the workers cannot start.
+    KeyboardInterrupt
+        passes through; the records written so far stay in ``cases.jsonl``.
+    """
+    from .results import write_json_atomic, write_text_atomic
+    from .sweep_exec import execute
+    from .sweep_report import format_summary, plot_sweep, plural, results_csv, summarize
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    records = _prepare_folder(sweep, out_dir, resume)
+    write_json_atomic(out_dir / MANIFEST, sweep.describe())
+    resumed = len(records)
+    todo = [c for c in sweep.cases if c.index not in records]
+    expected = {c.index: c.name for c in sweep.cases}
+    failed0 = sum(1 for r in records.values() if r["status"] != "ok")
+    backend = ("dask " + scheduler) if scheduler else (
+        "serial" if workers == 1 else f"{workers} local workers")
+    if stream is not None:
+        stream.write(f"Sweep {sweep.name}: {plural(len(sweep.cases), 'case')} "
+                     f"({plural(len(sweep.points), 'point')} × "
+                     f"{plural(len(sweep.base_cases), 'case')})"
+                     + (f", {resumed} already done" if resumed else "")
+                     + (f"; running {len(todo)} on {backend}" if todo else "")
+                     + f" into {out_dir}/\n")
+        stream.flush()
+    progress = SweepProgress(stream, f"  {sweep.name}", len(sweep.cases), resumed, failed0,
+                             interval=progress_interval)
+    writer = _RecordWriter(out_dir / RECORDS, expected, records)
+    ran = 0
+    load0 = _loadavg()
+    t0 = _time.perf_counter()
+
+    def on_result(rec: dict) -> None:
+        nonlocal ran
+        if writer.write(rec):
+            ran += 1
+            progress.update(rec)
+
+    bases = {b.name: b for b in sweep.base_cases}
+    # one warm-up case per distinct set of FMUs: loads them on every worker
+    warm, seen = [], set()
+    for b in sweep.base_cases:
+        key = tuple(comp.fmu.guid for comp in b.components.values())
+        if key not in seen:
+            seen.add(key)
+            warm.append(b)
+    try:
+        info = execute([(c.index, c.name, c.base, c.applied) for c in todo], bases, on_result,
+                       workers=workers, scheduler=scheduler, warm=warm, tag=sweep.digest[:12])
+    finally:
+        writer.close()
+        progress.finish()
+    wall = _time.perf_counter() - t0
+    _log_session(out_dir, info, ran, wall, load0)
+
+    summary, table, figures = None, "", []
+    if len(records) == len(sweep.cases):
+        summary = summarize(sweep, records)
+        write_text_atomic(out_dir / "results.csv", results_csv(sweep, records))
+        write_json_atomic(out_dir / "summary.json", summary)
+        table = format_summary(summary, sweep.metric)
+        write_text_atomic(out_dir / "summary.md", format_summary(summary, sweep.metric,
+                                                                 markdown=True))
+        if plots:
+            figures = plot_sweep(sweep, records, out_dir)
+    return SweepRun(sweep, out_dir, records, summary, table, ran, resumed, info, figures)
+
+
+def _loadavg() -> list[float] | None:
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except OSError:                                   # pragma: no cover
+        return None
+
+
+def _log_session(out_dir: Path, info: ExecInfo, ran: int, wall: float, load0) -> None:
+    """Append this session's figures to run.json (not part of the deterministic results)."""
+    from .results import write_json_atomic
+
+    path = out_dir / "run.json"
+    try:
+        sessions = json.loads(path.read_text(encoding="utf-8"))["sessions"]
+    except (OSError, ValueError, KeyError, TypeError):
+        sessions = []
+    sessions.append({
+        "backend": info.backend, "workers": info.workers, "address": info.address,
+        "cases_run": ran, "wall_time_s": wall, "startup_s": info.startup_s,
+        "run_s": info.run_s, "cases_per_s": ran / info.run_s if info.run_s > 0 else None,
+        "load_average_before": load0, "load_average_after": _loadavg(),
+        "cpus": os.cpu_count(), "host": platform.node(),
+        "finished": _time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    })
+    write_json_atomic(path, {"sessions": sessions})
+
+
+# ----------------------------------------------------------------------------- command line
+
+def _default_workers() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:                           # pragma: no cover
+        return max(1, os.cpu_count() or 1)
+
+
+def _positive_int(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
+    return n
+
+
+def add_sweep_parser(subparsers) -> argparse.ArgumentParser:
+    """Register ``eha sweep`` on the ``eha`` command line's subparsers."""
+    p = subparsers.add_parser(
+        "sweep", help="run a scenario's sweep: its cases over many plants (local or Dask)",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Run the [sweep] of a scenario: every selected case at every point of the\n"
+                    "sweep (grid values, or draws from distributions with the sweep's seed),\n"
+                    "on local worker processes (default), on a Dask LocalCluster or on a\n"
+                    "running Dask scheduler. Each finished case is appended to\n"
+                    "OUT/cases.jsonl at once; an interrupted sweep keeps them and --resume\n"
+                    "runs only the missing cases. A failing case is recorded with its error\n"
+                    "and the others go on (exit code 1). Then OUT/results.csv (one row per\n"
+                    "case), OUT/summary.json and summary.md (per controller: failures and\n"
+                    "min/median/p95/max of each metric) and the plots are written; the same\n"
+                    "seed gives the same results.csv and summary.json, byte for byte.",
+        epilog="Examples:\n"
+               "  eha sweep scenarios/robustness.toml\n"
+               "  eha sweep scenarios/robustness.toml --workers 1 --out results/rob-serial\n"
+               "  eha sweep scenarios/robustness.toml --scheduler local --workers 2\n"
+               "  eha sweep scenarios/robustness.toml --scheduler tcp://10.0.0.5:8786\n"
+               "  eha sweep scenarios/robustness.toml --resume\n\n"
+               "Exit codes: 0 every case ran, 1 some cases failed, 2 a bad scenario, command\n"
+               "line or output folder, 130 interrupted (--resume finishes the sweep).\n"
+               "The [sweep] section is described in scenarios/robustness.toml and\n"
+               "docs/robustness.md.")
+    p.add_argument("scenario", metavar="SCENARIO", help="scenario file with a [sweep] (.toml)")
+    p.add_argument("--workers", type=_positive_int, default=None, metavar="N",
+                   help=f"worker processes (default: the CPUs, here {_default_workers()}); "
+                        "1 runs the cases in this process; with --scheduler local the size of "
+                        "the LocalCluster")
+    p.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                   help="run on Dask: 'local' starts a LocalCluster of --workers processes, "
+                        "an address (tcp://host:8786) uses that scheduler's workers (start "
+                        "them with --nthreads 1)")
+    p.add_argument("--out", metavar="DIR", default=None,
+                   help="output folder (default: results/<scenario name>/)")
+    p.add_argument("--resume", action="store_true",
+                   help="finish the sweep in OUT: run only the cases it has no record of")
+    p.add_argument("--fmu-dir", metavar="DIR", default=None,
+                   help="folder of the project FMUs (default: fmus/dist/ of the project)")
+    p.add_argument("--no-build", action="store_true",
+                   help="do not build missing or stale project FMUs")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.set_defaults(func=cmd_sweep)
+    return p
+
+
+def _fmu_dir(args) -> Path:
+    if args.fmu_dir:
+        return Path(args.fmu_dir)
+    try:
+        from .loader import project_fmu_dir
+        return project_fmu_dir()
+    except Exception:                                 # pragma: no cover
+        return Path("fmus") / "dist"
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """``eha sweep``: load the sweep, run it, print the table."""
+    from .loader import ScenarioError
+    from .sweep_spec import load_sweep
+
+    fmu_dir = _fmu_dir(args)
+
+    def prepare(names: list[str]) -> None:
+        if args.no_build:
+            return
+        from fmus.build import build_all, stale
+        todo = stale(fmu_dir, names)
+        if todo:
+            print(f"Building {len(todo)} FMU{'s' if len(todo) != 1 else ''} "
+                  f"({', '.join(todo)}) into {fmu_dir}/ ...", file=sys.stderr)
+            build_all(fmu_dir, names=todo, progress=lambda m: print("  " + m, file=sys.stderr))
+
+    try:
+        sweep = load_sweep(args.scenario, fmu_dir=fmu_dir, prepare=prepare)
+    except ScenarioError as exc:
+        print(f"eha: bad scenario {args.scenario}", file=sys.stderr)
+        print(str(exc), file=sys.stderr)
+        return EXIT_BAD
+    workers = args.workers
+    if args.scheduler not in (None, "local") and workers is not None:
+        print(f"eha: --workers is ignored with --scheduler {args.scheduler} (the scheduler's "
+              "workers run the cases)", file=sys.stderr)
+    workers = workers or _default_workers()
+    out = Path(args.out) if args.out else Path("results") / sweep.name
+    try:
+        run = run_sweep(sweep, out, workers=workers, scheduler=args.scheduler,
+                        resume=args.resume, stream=sys.stderr, plots=not args.no_plots)
+    except SweepError as exc:
+        print(f"eha: {exc}", file=sys.stderr)
+        return EXIT_BAD
+    except KeyboardInterrupt:
+        done = len(read_records(out / RECORDS))
+        print(f"\neha: interrupted; {done} of {len(sweep.cases)} cases are in "
+              f"{out / RECORDS}: add --resume to run the rest", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    print(run.table, end="")
+    print(f"Results in {out}/: results.csv, summary.json, summary.md"
+          + (f", {len(run.figures)} plots" if run.figures else ""))
+    if run.failed:
+        print(f"eha: {len(run.failed)} of {len(sweep.cases)} cases failed "
+              f"(see {out / 'summary.json'})", file=sys.stderr)
+        return EXIT_FAILED
+    return EXIT_OK
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m scenarios.sweep SCENARIO ...``: the same as ``eha sweep``."""
+    parser = argparse.ArgumentParser(prog="eha")
+    sub = parser.add_subparsers(dest="command")
+    add_sweep_parser(sub)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] != "sweep":
+        argv = ["sweep"] + argv
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,395 @@
+"""Where the cases of a sweep run: in this process, on local worker processes, or on Dask.
+
+Every backend runs :func:`run_task` on small tasks — ``(index, name, base case,
+{"component.variable": value})`` — against the base cases, which each worker
+receives once, and hands each result record (a small dict of plain data) to a
+callback *in this process*, which writes it to disk: the workers never touch
+the output folder.
+
+- ``serial``: one case after the other in this process.
+- ``local``: ``N`` worker processes (``spawn``), each running one case at a
+  time with its own FMU instance set: :func:`scenarios.master.run_case`
+  instantiates the case's FMUs, runs it and frees them (``fmi2FreeInstance``
+  only; the libraries stay loaded), so every case starts from fresh
+  instances. What travels are :class:`~scenarios.loader.Case` records (FMU
+  *metadata*, parameter values) and the tasks; FMU objects are never pickled. A worker that dies
+  (a crash inside an FMU) fails the case it was running, and is replaced.
+- ``dask``: the same tasks submitted to a ``dask.distributed`` scheduler —
+  a running one (``--scheduler ADDRESS``; start its workers with
+  ``--nthreads 1``) or a ``LocalCluster`` started here (``--scheduler local``,
+  one thread per worker process). The base cases are scattered to every
+  worker once. Cases in one worker process are serialised by
+  a lock whatever its thread count, since the master's FMI logger is per process.
+  The workers need this project installed and the FMU files at the same path
+  (or the project's FMUs, same GUID, in their own ``fmus/dist``).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import signal
+import socket
+import threading
+import time as _time
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Iterable
+
+from .loader import Case, Experiment, read_fmu_info
+
+__all__ = ["run_one", "run_task", "warm_up", "ExecInfo", "execute", "BACKENDS", "SweepError"]
+
+BACKENDS = ("serial", "local", "dask")
+Task = tuple[int, str, str, dict]          # index, case name, base case name, applied values
+OnResult = Callable[[dict], None]
+
+_RUN_LOCK = threading.Lock()          # one case at a time per process
+_TRACKING = ("max_abs_error_m", "rms_error_m")
+
+
+class SweepError(RuntimeError):
+    """A sweep cannot run (bad output folder, workers that do not start, no scheduler)."""
+
+
+@dataclass
+class ExecInfo:
+    """How a batch of tasks ran."""
+
+    backend: str
+    workers: int
+    startup_s: float = 0.0            # starting and warming up the workers
+    run_s: float = 0.0                # first task submitted to last result received
+    address: str = ""
+
+
+# ----------------------------------------------------------------------------- one case
+
+_LOCALIZED: dict[tuple[str, str], Path] = {}
+
+
+def _localize(case: Case) -> Case:
+    """Point the case at FMU files that exist here (a remote worker's own project FMUs)."""
+    comps = None
+    for name, comp in case.components.items():
+        info = comp.fmu
+        if info.path.is_file():
+            continue
+        key = (info.model_name, info.guid)
+        p = _LOCALIZED.get(key)
+        if p is None:
+            from .loader import project_fmu_dir
+            cand = project_fmu_dir() / f"{info.model_name}.fmu"
+            if not cand.is_file() or read_fmu_info(cand).guid != info.guid:
+                raise FileNotFoundError(f"{name}: FMU {info.path} is not on this worker "
+                                        f"({socket.gethostname()}), nor {info.model_name} with "
+                                        f"GUID {info.guid} in {cand.parent}")
+            p = _LOCALIZED[key] = cand
+        comps = comps or dict(case.components)
+        comps[name] = dataclasses.replace(comp, fmu=dataclasses.replace(info, path=p))
+    return case if comps is None else dataclasses.replace(case, components=comps)
+
+
+def run_one(index: int, case: Case) -> dict:
+    """Co-simulate one case and compute its metrics; never raises for a failing case.
+
+    Returns a record: ``index``, ``case``, ``status`` ("ok" or "failed"),
+    ``metrics``, ``error`` (the message of a failure), ``steps``, and the
+    non-deterministic ``wall_time_s`` and ``worker`` (host:pid).
+    """
+    from .master import FmiError, run_case
+    from .metrics import case_metrics
+
+    rec = {"index": index, "case": case.name, "status": "failed", "metrics": {},
+           "error": None, "steps": 0}
+    t0 = _time.perf_counter()
+    with _RUN_LOCK:
+        try:
+            res = run_case(_localize(case), keep=case.metrics is not None)
+            rec["steps"] = res.steps
+            if case.metrics is not None:
+                m = case_metrics(res.columns, res.data, case.metrics)
+                rec["metrics"] = m
+                bad = [k for k in _TRACKING if not math.isfinite(m.get(k, 0.0))]
+                if bad:
+                    raise FloatingPointError(f"non-finite {', '.join(bad)}: the plant diverged")
+            rec["status"] = "ok"
+        except FmiError as exc:
+            rec["error"] = str(exc)
+        except Exception as exc:                 # a bad result or a bug: keep the sweep going
+            rec["error"] = f"{type(exc).__name__}: {exc}"
+    rec["wall_time_s"] = _time.perf_counter() - t0
+    rec["worker"] = f"{socket.gethostname()}:{os.getpid()}"
+    return rec
+
+
+def run_task(task: Task, bases: dict[str, Case]) -> dict:
+    """Run one task: its base case with its values applied (see :func:`run_one`)."""
+    from .sweep_spec import apply_values
+
+    index, name, base, applied = task
+    try:
+        case = apply_values(bases[base], name, applied)
+    except Exception as exc:                     # pragma: no cover (checked at load)
+        return _failure(task, f"cannot set up the case: {type(exc).__name__}: {exc}")
+    return run_one(index, case)
+
+
+def warm_up(cases: Iterable[Case]) -> int:
+    """Run one macro step of each case: extracts and loads every FMU in this process."""
+    from .master import run_case
+
+    n = 0
+    with _RUN_LOCK:
+        for case in cases:
+            e = case.experiment
+            short = dataclasses.replace(
+                case, experiment=Experiment(e.start, e.start + e.step, e.step, e.tolerance),
+                metrics=None)
+            try:
+                run_case(_localize(short), keep=False)
+                n += 1
+            except Exception:
+                pass                    # the case itself will report it
+    return os.getpid()
+
+
+def _failure(task: Task, message: str) -> dict:
+    index, name = task[0], task[1]
+    return {"index": index, "case": name, "status": "failed", "metrics": {},
+            "error": message, "steps": 0, "wall_time_s": 0.0, "worker": ""}
+
+
+# ----------------------------------------------------------------------------- serial
+
+def _run_serial(tasks: list[Task], bases: dict[str, Case], on_result: OnResult,
+                warm: list[Case]) -> ExecInfo:
+    t0 = _time.perf_counter()
+    warm_up(warm)
+    t1 = _time.perf_counter()
+    for task in tasks:
+        on_result(run_task(task, bases))
+    return ExecInfo("serial", 1, t1 - t0, _time.perf_counter() - t1)
+
+
+# ----------------------------------------------------------------------------- local pool
+
+def _worker_main(conn, bases: dict[str, Case],
+                 warm: list[Case]) -> None:                 # pragma: no cover (subprocess)
+    """A local worker: warm up, then run the tasks it receives until told to stop."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)   # the driver stops its workers itself
+    warm_up(warm)
+    try:
+        conn.send(("ready", os.getpid()))
+        while True:
+            task = conn.recv()
+            if task is None:
+                break
+            conn.send(run_task(task, bases))
+    except (EOFError, OSError):                    # the driver is gone
+        pass
+
+
+def _signal_name(code: int | None) -> str:
+    if code is not None and code < 0:
+        try:
+            return f"exit code {code}, {signal.Signals(-code).name}"
+        except ValueError:
+            pass
+    return f"exit code {code}"
+
+
+class _Worker:
+    def __init__(self, ctx, number: int, bases: dict[str, Case], warm: list[Case]):
+        self.conn, child = ctx.Pipe(duplex=True)
+        self.proc = ctx.Process(target=_worker_main, args=(child, bases, warm),
+                                name=f"eha-sweep-worker-{number}", daemon=True)
+        self.proc.start()
+        child.close()
+        self.task: Task | None = None
+        self.ready = False
+        self.dead = False
+
+    def stop(self, timeout: float) -> None:
+        try:
+            if not self.dead:
+                self.conn.send(None)
+        except (OSError, ValueError):
+            pass
+        self.proc.join(timeout)
+        if self.proc.is_alive():
+            self.proc.terminate()
+            self.proc.join(5.0)
+        self.conn.close()
+
+
+def _run_local(tasks: list[Task], bases: dict[str, Case], on_result: OnResult, workers: int,
+               warm: list[Case]) -> ExecInfo:
+    import multiprocessing as mp
+    from multiprocessing.connection import wait
+
+    ctx = mp.get_context("spawn")
+    t0 = _time.perf_counter()
+    pool: list[_Worker] = []
+    started = 0
+
+    def spawn() -> _Worker:
+        nonlocal started
+        started += 1
+        return _Worker(ctx, started, bases, warm)
+
+    todo = deque(tasks)
+
+    def died(w: _Worker) -> None:
+        w.dead = True
+        w.proc.join(5.0)
+        if not w.ready:
+            raise SweepError(f"a local worker process failed to start "
+                             f"({_signal_name(w.proc.exitcode)})")
+        pool.remove(w)
+        w.conn.close()
+        if w.task is not None:
+            on_result(_failure(w.task, f"the worker process died "
+                                       f"({_signal_name(w.proc.exitcode)}) while running "
+                                       "this case"))
+            w.task = None
+        if todo:
+            pool.append(spawn())
+
+    try:
+        pool = [spawn() for _ in range(workers)]
+        t1 = None
+        while True:
+            if t1 is None and all(w.ready for w in pool):
+                t1 = _time.perf_counter()
+            for w in pool:
+                if w.ready and w.task is None and todo:
+                    w.task = todo.popleft()
+                    try:
+                        w.conn.send(w.task)
+                    except OSError:
+                        pass                  # it died: its sentinel tells below
+            waiting = [w for w in pool if not w.ready or w.task is not None]
+            if not waiting:
+                break
+            handles = {}
+            for w in waiting:
+                handles[w.conn] = w
+                handles[w.proc.sentinel] = w
+            for h in wait(list(handles)):
+                w = handles[h]
+                if w.dead or w not in pool:
+                    continue
+                if h is w.conn:
+                    try:
+                        msg = w.conn.recv()
+                    except (EOFError, OSError):
+                        died(w)
+                        continue
+                    if isinstance(msg, tuple) and msg and msg[0] == "ready":
+                        w.ready = True
+                    else:
+                        w.task = None
+                        on_result(msg)
+                elif not w.conn.poll():       # exited, and nothing left to read
+                    died(w)
+        t_end = _time.perf_counter()
+        t1 = t1 if t1 is not None else t_end
+        return ExecInfo("local", workers, t1 - t0, t_end - t1)
+    finally:
+        for w in pool:
+            w.stop(10.0)
+
+
+# ----------------------------------------------------------------------------- dask
+
+#: Settings of the LocalCluster started for ``--scheduler local``: a worker's event loop
+#: and monitors wake less often and it takes no profile samples, so that they compete less
+#: with the case for the GIL (measured: about 3 % less CPU per case).
+LOCAL_CLUSTER_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.admin.system-monitor.interval": "1s",
+}
+
+
+def _run_dask(tasks: list[Task], bases: dict[str, Case], on_result: OnResult, workers: int,
+              scheduler: str, warm: list[Case], tag: str) -> ExecInfo:
+    try:
+        import dask
+        from distributed import Client, LocalCluster, as_completed
+    except ImportError as exc:                    # pragma: no cover
+        raise SweepError("the dask backend needs dask.distributed: "
+                         "pip install 'dask[distributed]'") from exc
+    import contextlib
+    import logging
+
+    t0 = _time.perf_counter()
+    with contextlib.ExitStack() as stack:         # closes the client, the cluster, the config
+        if scheduler == "local":
+            stack.enter_context(dask.config.set(LOCAL_CLUSTER_CONFIG))
+            cluster = stack.enter_context(LocalCluster(
+                n_workers=workers, threads_per_worker=1, processes=True,
+                dashboard_address=":0", silence_logs=logging.ERROR))
+            client = stack.enter_context(Client(cluster))
+        else:
+            try:
+                client = stack.enter_context(Client(scheduler, timeout=30))
+            except OSError as exc:
+                raise SweepError(f"cannot reach the Dask scheduler at {scheduler}: "
+                                 f"{exc}") from None
+        try:
+            client.wait_for_workers(1, timeout=60)
+        except Exception as exc:
+            raise SweepError(f"the Dask scheduler at {client.scheduler.address} has no "
+                             f"workers ({exc})") from None
+        client.run(warm_up, warm)
+        n_workers = len(client.scheduler_info()["workers"])
+        [shared] = client.scatter([bases], broadcast=True)
+        t1 = _time.perf_counter()
+        keyed = {}
+        futures = []
+        for task in tasks:
+            f = client.submit(run_task, task, shared, key=f"eha-sweep-{tag}-{task[0]}",
+                              pure=False)
+            keyed[f.key] = task
+            futures.append(f)
+        for f in as_completed(futures):
+            task = keyed[f.key]
+            try:
+                rec = f.result()
+            except Exception as exc:              # the worker died (KilledWorker), ...
+                rec = _failure(task, f"{type(exc).__name__}: {exc}")
+            on_result(rec)
+            f.release()
+        return ExecInfo("dask", n_workers, t1 - t0, _time.perf_counter() - t1,
+                        client.scheduler.address)
+
+
+# ----------------------------------------------------------------------------- entry
+
+def execute(tasks: list[Task], bases: dict[str, Case], on_result: OnResult, *,
+            workers: int = 1, scheduler: str | None = None, warm: Iterable[Case] = (),
+            tag: str = "") -> ExecInfo:
+    """Run ``tasks`` and call ``on_result(record)`` in this process for each, as they finish.
+
+    A task is ``(index, case name, base case name, {"component.variable": value})``;
+    ``bases`` maps the base case names to their cases.
+
+    ``scheduler`` None: ``workers`` == 1 runs here, else on ``workers`` local
+    processes; ``"local"``: a Dask ``LocalCluster`` of ``workers`` processes;
+    an address (``tcp://host:8786``): that Dask scheduler's workers.
+    ``warm``: cases run one step on each worker first (loads the FMUs).
+    """
+    if not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    warm = list(warm)
+    if not tasks:
+        return ExecInfo("none", 0)
+    if scheduler is not None:
+        return _run_dask(tasks, bases, on_result, workers, scheduler, warm, tag)
+    if workers == 1:
+        return _run_serial(tasks, bases, on_result, warm)
+    return _run_local(tasks, bases, on_result, min(workers, len(tasks)), warm)

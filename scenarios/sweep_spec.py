@@ -1,0 +1,579 @@
+"""The ``[sweep]`` section of a scenario: parameters to vary, and the cases it expands into.
+
+A sweep runs the cases of a scenario (or a selection of them, e.g. every
+controller on the sine) on many plants: each *point* of the sweep sets the
+swept parameters to one value each, and every selected case runs at every
+point, so that the controllers are compared on the same plants (common
+random numbers). A parameter takes grid ``values`` or is drawn from a
+distribution with the sweep's ``seed``; the points are the cross product of
+the grid values, repeated for each of ``samples`` draws of the random ones.
+
+Each parameter is applied to the plant, to the controller's nominal model
+(LFC and FLFC compute their cancelling terms from parameters named as the
+plant's; controllers without that parameter, such as PID, are left alone), or
+to both. A plant *input* that is not connected (``F_load``) can be swept too.
+
+    [sweep]
+    samples = 64                     # draws of the random parameters
+    seed = 2023
+    select = { controller = ["PID", "FPID", "LFC", "FLFC"], signal = ["sine"] }
+    by = "controller"                # the factor compared in the summary and plots
+    metric = "max_abs_error_m"       # the metric of the plots
+    plant = "plant"                  # component names (these are the defaults)
+    model = "controller"
+
+    [sweep.parameters.mass]
+    name = "m_p"                     # the FMU variable (default: the key)
+    apply = "plant"                  # "plant" | "model" | "both"
+    distribution = "uniform"         # uniform (low, high) | normal (mean, std; low, high
+    low = 10.0                       # truncate) | log-uniform (low, high > 0)
+    high = 30.0                      # or: values = [10.0, 20.0, 30.0] (a grid)
+    relative = false                 # true: the values multiply the nominal value
+
+Draws are reproducible: parameter ``key`` uses its own random stream, seeded
+by ``(seed, crc32(key))``, so adding a parameter does not change the draws of
+the others.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import itertools
+import json
+import math
+import tomllib
+import zlib
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from . import loader
+from .loader import METRIC_NAMES, Case, Scenario, ScenarioError, load_scenario
+
+__all__ = ["SweepParameter", "SweepCase", "Sweep", "load_sweep", "apply_values",
+           "DISTRIBUTIONS", "APPLY", "SWEEP_FORMAT"]
+
+DISTRIBUTIONS = ("uniform", "normal", "log-uniform")
+APPLY = ("plant", "model", "both")
+
+SWEEP_FORMAT = """\
+[sweep]      samples = n (draws of the random parameters; default 1), seed = integer,
+             select = {factor = [levels]} (cases to run; default all), by = "factor" (compared
+             in the summary; default "controller"), metric = "max_abs_error_m" (plots),
+             plant = "plant", model = "controller" (component names)
+[sweep.parameters.KEY]
+             name = FMU variable (default KEY), apply = "plant" | "model" | "both",
+             values = [grid values] or distribution = "uniform" (low, high) |
+             "normal" (mean, std; optional low, high truncate) | "log-uniform" (low, high),
+             relative = true (the values multiply the nominal value), label = text"""
+
+_SWEEP_KEYS = ("samples", "seed", "select", "by", "metric", "plant", "model", "parameters")
+_PARAM_KEYS = ("name", "apply", "values", "distribution", "low", "high", "mean", "std",
+               "relative", "label")
+_MAX_CASES = 1_000_000
+
+
+@dataclass(frozen=True)
+class SweepParameter:
+    """One swept parameter: a grid of values or a distribution."""
+
+    key: str                          # its name in [sweep.parameters]
+    name: str                         # the FMU variable
+    apply: str                        # "plant" | "model" | "both"
+    kind: str                         # "grid" or one of DISTRIBUTIONS
+    values: tuple[float, ...] = ()
+    low: float | None = None
+    high: float | None = None
+    mean: float | None = None
+    std: float | None = None
+    relative: bool = False
+    label: str = ""
+    unit: str = ""
+
+    @property
+    def random(self) -> bool:
+        return self.kind != "grid"
+
+    @property
+    def log_scale(self) -> bool:
+        """Whether plots should use a logarithmic axis for this parameter."""
+        if self.kind == "log-uniform":
+            return True
+        if self.kind == "grid":
+            v = [x for x in self.values]
+            return len(v) > 2 and min(v) > 0 and max(v) / min(v) >= 20
+        return False
+
+    @property
+    def axis_label(self) -> str:
+        text = self.label or self.key
+        if self.relative:
+            return f"{text} (× nominal {self.name})"
+        return f"{text} ({self.name}" + (f", {self.unit})" if self.unit else ")")
+
+    def draw(self, seed: int, n: int) -> list[float]:
+        """``n`` values from this parameter's own stream of ``seed``."""
+        rng = np.random.default_rng(np.random.SeedSequence([seed, zlib.crc32(self.key.encode())]))
+        if self.kind == "uniform":
+            x = rng.uniform(self.low, self.high, n)
+        elif self.kind == "log-uniform":
+            x = np.exp(rng.uniform(math.log(self.low), math.log(self.high), n))
+        elif self.kind == "normal":
+            from scipy.special import ndtr, ndtri
+            lo = 0.0 if self.low is None else float(ndtr((self.low - self.mean) / self.std))
+            hi = 1.0 if self.high is None else float(ndtr((self.high - self.mean) / self.std))
+            if self.low is None and self.high is None:
+                x = rng.normal(self.mean, self.std, n)
+            else:                     # truncated: inverse CDF of a uniform draw in [lo, hi]
+                x = self.mean + self.std * ndtri(rng.uniform(lo, hi, n))
+                x = np.clip(x, self.low if self.low is not None else -np.inf,
+                            self.high if self.high is not None else np.inf)
+        else:
+            raise ValueError(f"{self.key}: not a random parameter")
+        return [float(v) for v in x]
+
+    def describe(self) -> dict[str, Any]:
+        """The parameter as plain data (for sweep.json)."""
+        d: dict[str, Any] = {"key": self.key, "name": self.name, "apply": self.apply,
+                             "kind": self.kind, "relative": self.relative}
+        if self.kind == "grid":
+            d["values"] = list(self.values)
+        for k in ("low", "high", "mean", "std"):
+            if getattr(self, k) is not None:
+                d[k] = getattr(self, k)
+        if self.unit:
+            d["unit"] = self.unit
+        return d
+
+
+@dataclass(frozen=True)
+class SweepCase:
+    """One co-simulation of the sweep: a base case at one point of the sweep."""
+
+    index: int                        # position in the sweep (its identity for --resume)
+    name: str                         # "<base case>-p<point>"
+    base: str                         # the base case's name
+    factors: dict[str, str]           # the base case's factor levels
+    point: int
+    values: dict[str, float]          # parameter key -> value (a factor if relative)
+    applied: dict[str, float]         # "component.variable" -> value set in the FMU
+    case: Case                        # what the master runs
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """A scenario with its sweep expanded into cases."""
+
+    scenario: Scenario
+    parameters: tuple[SweepParameter, ...]
+    samples: int
+    seed: int
+    select: dict[str, tuple[str, ...]]
+    by: str | None
+    metric: str
+    plant: str
+    model: str
+    base_cases: tuple[Case, ...]
+    points: tuple[dict[str, float], ...]
+    cases: tuple[SweepCase, ...]
+
+    @property
+    def name(self) -> str:
+        return self.scenario.name
+
+    @property
+    def digest(self) -> str:
+        """sha256 of what the sweep runs: the base cases (FMUs by GUID, settings, wiring,
+        times, metrics) and every case's values. Comments in the file do not count."""
+        h = hashlib.sha256()
+        for b in self.base_cases:
+            h.update(json.dumps(_fingerprint(b), sort_keys=True).encode())
+        for c in self.cases:
+            h.update(json.dumps([c.index, c.name, c.base, c.applied], sort_keys=True).encode())
+        return h.hexdigest()
+
+    def describe(self) -> dict[str, Any]:
+        """The sweep as plain data: what sweep.json records."""
+        return {
+            "scenario": self.scenario.name,
+            "scenario_file": str(Path(self.scenario.path).resolve()),
+            "scenario_sha256": self.scenario.sha256,
+            "sweep_digest": self.digest,
+            "fmu_guids": {m: i.guid for m, i in sorted(self.scenario.fmus.items())},
+            "seed": self.seed,
+            "samples": self.samples,
+            "points": len(self.points),
+            "n_cases": len(self.cases),
+            "select": {k: list(v) for k, v in self.select.items()},
+            "by": self.by,
+            "metric": self.metric,
+            "base_cases": [c.name for c in self.base_cases],
+            "parameters": [p.describe() for p in self.parameters],
+        }
+
+
+# ----------------------------------------------------------------------------- loading
+
+@contextmanager
+def _loader_accepts_sweep():
+    """Let :func:`load_scenario` read a file with a ``[sweep]`` table (which it ignores).
+
+    The loader rejects unknown top-level keys; until it lists ``sweep`` among
+    them itself, the key is allowed for the duration of the call.
+    """
+    old = loader._TOP_KEYS
+    if "sweep" not in old:
+        loader._TOP_KEYS = tuple(old) + ("sweep",)
+    try:
+        yield
+    finally:
+        loader._TOP_KEYS = old
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _parse_parameter(key: str, t: Any, add: Callable[[str, str], None]) -> SweepParameter | None:
+    where = f"sweep.parameters.{key}"
+    if not isinstance(t, dict):
+        add(where, "must be a table (name, apply, values or distribution, ...)")
+        return None
+    ok = True
+    for k in t:
+        if k not in _PARAM_KEYS:
+            add(f"{where}.{k}", f"unknown key {k!r} in a sweep parameter "
+                                f"(allowed: {', '.join(_PARAM_KEYS)})")
+            ok = False
+    name = t.get("name", key)
+    if not isinstance(name, str) or not name:
+        add(f"{where}.name", f"must be the name of an FMU variable, got {name!r}")
+        ok = False
+    apply = t.get("apply", "plant")
+    if apply not in APPLY:
+        add(f"{where}.apply", f"must be one of {', '.join(APPLY)}, got {apply!r}")
+        ok = False
+    relative = t.get("relative", False)
+    if not isinstance(relative, bool):
+        add(f"{where}.relative", f"must be true or false, got {relative!r}")
+        ok = False
+    label = t.get("label", "")
+    if not isinstance(label, str):
+        add(f"{where}.label", "must be a string")
+        ok = False
+    nums: dict[str, float] = {}
+    for k in ("low", "high", "mean", "std"):
+        if k in t:
+            if not _is_number(t[k]):
+                add(f"{where}.{k}", f"must be a finite number, got {t[k]!r}")
+                ok = False
+            else:
+                nums[k] = float(t[k])
+    has_values, dist = "values" in t, t.get("distribution")
+    values: tuple[float, ...] = ()
+    if has_values == (dist is not None):
+        add(where, "give either values = [...] (a grid) or a distribution "
+                   f"({', '.join(DISTRIBUTIONS)})")
+        return None
+    if has_values:
+        kind = "grid"
+        v = t["values"]
+        if not isinstance(v, list) or not v or not all(_is_number(x) for x in v):
+            add(f"{where}.values", f"must be a non-empty array of finite numbers, got {v!r}")
+            ok = False
+        else:
+            values = tuple(float(x) for x in v)
+            if len(set(values)) != len(values):
+                add(f"{where}.values", "has repeated values")
+                ok = False
+        extra = [k for k in ("low", "high", "mean", "std") if k in t]
+        if extra:
+            add(f"{where}.{extra[0]}", "a grid parameter takes values only")
+            ok = False
+    else:
+        kind = dist
+        need = {"uniform": ("low", "high"), "log-uniform": ("low", "high"),
+                "normal": ("mean", "std")}.get(dist)
+        if need is None:
+            add(f"{where}.distribution", f"must be one of {', '.join(DISTRIBUTIONS)}, "
+                                         f"got {dist!r}")
+            return None
+        allowed = need + (("low", "high") if dist == "normal" else ())
+        for k in ("low", "high", "mean", "std"):
+            if k in t and k not in allowed:
+                add(f"{where}.{k}", f"a {dist} distribution takes {', '.join(allowed)}")
+                ok = False
+        for k in need:
+            if k not in t:
+                add(f"{where}.{k}", f"missing: a {dist} distribution needs {' and '.join(need)}")
+                ok = False
+        lo, hi = nums.get("low"), nums.get("high")
+        if lo is not None and hi is not None and not hi > lo:
+            add(f"{where}.high", f"must be greater than low ({lo!r}), got {hi!r}")
+            ok = False
+        if dist == "log-uniform" and lo is not None and not lo > 0:
+            add(f"{where}.low", f"a log-uniform distribution needs low > 0, got {lo!r}")
+            ok = False
+        if dist == "normal" and "std" in nums and not nums["std"] > 0:
+            add(f"{where}.std", f"must be positive, got {nums['std']!r}")
+            ok = False
+    if not ok:
+        return None
+    return SweepParameter(key, name, apply, kind, values, nums.get("low"), nums.get("high"),
+                          nums.get("mean"), nums.get("std"), relative, label)
+
+
+def load_sweep(path: str | Path, *, fmu_dir: Path | None = None,
+               prepare: Callable[[list[str]], None] | None = None) -> Sweep:
+    """Read a scenario with a ``[sweep]`` section, check it and expand it into cases.
+
+    The scenario itself is read and checked by :func:`scenarios.loader.load_scenario`;
+    the sweep's cases are its (selected) cases with the swept parameters applied.
+
+    Raises
+    ------
+    ScenarioError
+        with every problem found, each as ``file: key: message``.
+    """
+    path = Path(path)
+    problems: list[str] = []
+
+    def add(key: str, message: str) -> None:
+        text = f"{path}: {key}: {message}"
+        if text not in problems:
+            problems.append(text)
+
+    try:
+        data = tomllib.loads(path.read_bytes().decode("utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        data = None                        # load_scenario reports it
+    sw = data.get("sweep") if isinstance(data, dict) else None
+    params: list[SweepParameter] = []
+    samples, seed = 1, 0
+    select: dict[str, tuple[str, ...]] = {}
+    by = metric = None
+    plant, model = "plant", "controller"
+    if isinstance(data, dict) and sw is None:
+        add("sweep", "missing: a sweep needs a [sweep] table with [sweep.parameters.NAME]")
+    elif isinstance(data, dict) and not isinstance(sw, dict):
+        add("sweep", "must be a table")
+    elif isinstance(sw, dict):
+        for k in sw:
+            if k not in _SWEEP_KEYS:
+                add(f"sweep.{k}", f"unknown key {k!r} in [sweep] (allowed: "
+                                  f"{', '.join(_SWEEP_KEYS)})")
+        samples = sw.get("samples", 1)
+        if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
+            add("sweep.samples", f"must be a positive integer, got {samples!r}")
+            samples = 1
+        seed = sw.get("seed", 0)
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            add("sweep.seed", f"must be a non-negative integer, got {seed!r}")
+            seed = 0
+        raw_sel = sw.get("select", {})
+        if not isinstance(raw_sel, dict):
+            add("sweep.select", "must be a table factor = [levels]")
+        else:
+            for f, lv in raw_sel.items():
+                if isinstance(lv, str):
+                    lv = [lv]
+                if not isinstance(lv, list) or not lv or not all(isinstance(x, str) for x in lv):
+                    add(f"sweep.select.{f}", f"must be an array of level names, got {lv!r}")
+                else:
+                    select[f] = tuple(lv)
+        by = sw.get("by")
+        if by is not None and not isinstance(by, str):
+            add("sweep.by", f"must name a factor of the study, got {by!r}")
+            by = None
+        metric = sw.get("metric", "max_abs_error_m")
+        if metric not in METRIC_NAMES:
+            add("sweep.metric", f"must be one of {', '.join(METRIC_NAMES)}, got {metric!r}")
+            metric = "max_abs_error_m"
+        for k in ("plant", "model"):
+            v = sw.get(k, {"plant": "plant", "model": "controller"}[k])
+            if not isinstance(v, str):
+                add(f"sweep.{k}", f"must be a component name, got {v!r}")
+            elif k == "plant":
+                plant = v
+            else:
+                model = v
+        raw = sw.get("parameters")
+        if not isinstance(raw, dict) or not raw:
+            add("sweep.parameters", "missing: name the parameters to vary as "
+                                    "[sweep.parameters.NAME] tables")
+        else:
+            for key, t in raw.items():
+                p = _parse_parameter(key, t, add)
+                if p is not None:
+                    params.append(p)
+        if params and not any(p.random for p in params) and "samples" in sw and samples != 1:
+            add("sweep.samples", "every parameter is a grid: samples must be 1 (or left out)")
+
+    try:
+        with _loader_accepts_sweep():
+            scenario = load_scenario(path, fmu_dir=fmu_dir, prepare=prepare if not problems
+                                     else None)
+    except ScenarioError as exc:
+        raise ScenarioError(exc.problems + problems) from None
+    if problems:
+        raise ScenarioError(problems)
+
+    # ---- select the base cases
+    factors = scenario.factors
+    for f, levels in select.items():
+        if f not in factors:
+            add(f"sweep.select.{f}", f"must name a factor of the study "
+                                     f"({', '.join(factors) or 'the scenario has none'})")
+            continue
+        for lv in levels:
+            if lv not in factors[f]:
+                add(f"sweep.select.{f}", f"factor {f!r} has no level {lv!r} "
+                                         f"(levels: {', '.join(factors[f])})")
+    if by is None:
+        by = "controller" if "controller" in factors else (next(iter(factors), None))
+    elif by not in factors:
+        add("sweep.by", f"must name a factor of the study ({', '.join(factors) or 'none'}), "
+                        f"got {by!r}")
+    base = [c for c in scenario.cases
+            if all(c.factors.get(f) in lv for f, lv in select.items())]
+    if not base and not problems:
+        add("sweep.select", "selects no case of the scenario")
+
+    # ---- check the targets of every parameter against the base cases' FMUs
+    present = {n for c in base for n in c.components}
+    for role, comp in (("plant", plant), ("model", model)):
+        if base and comp not in present and any(p.apply in (role, "both") for p in params):
+            add(f"sweep.{role}", f"the scenario has no component {comp!r} "
+                                 f"(components: {', '.join(sorted(present))})")
+    targets: dict[str, list[tuple[str, str]]] = {}     # parameter key -> [(component, var)]
+    swept_by: dict[tuple[str, str], str] = {}
+    for i, p in enumerate(params):
+        where = f"sweep.parameters.{p.key}"
+        targets[p.key] = []
+        unit = p.unit
+        for role in (("plant", "model") if p.apply == "both" else (p.apply,)):
+            comp = plant if role == "plant" else model
+            if comp not in present:
+                continue
+            found = [(c, c.components[comp].fmu.variables[p.name]) for c in base
+                     if comp in c.components and p.name in c.components[comp].fmu.variables]
+            if not found:
+                what = "the plant" if role == "plant" else "no controller of the sweep"
+                add(f"{where}.name", f"{what} ({comp}) has no variable {p.name!r}"
+                    if role == "plant" else f"{what} ({comp}) has a variable {p.name!r}")
+                continue
+            c, v = found[0]
+            if v.type != "Real":
+                add(f"{where}.name", f"{comp}.{p.name} is {v.type}; only Real variables can "
+                                     "be swept")
+            elif v.causality not in ("parameter", "input"):
+                article = "an" if v.causality[:1] in "aeiou" else "a"
+                add(f"{where}.name", f"{comp}.{p.name} is {article} {v.causality}, not a "
+                                     "parameter or an input")
+            elif v.causality == "input" and any(k.dst == comp and k.dst_var == p.name
+                                                for c, _ in found for k in c.connections):
+                add(f"{where}.name", f"{comp}.{p.name} is a connected input; only parameters "
+                                     "and unconnected inputs can be swept")
+            other = swept_by.setdefault((comp, p.name), p.key)
+            if other != p.key:
+                add(where, f"{comp}.{p.name} is already swept by {other!r}")
+            targets[p.key].append((comp, p.name))
+            unit = unit or (v.unit or "")
+        params[i] = dataclasses.replace(p, unit=unit)
+    if problems:
+        raise ScenarioError(problems)
+
+    # ---- the points: grid cross product, repeated per draw of the random parameters
+    grid = [p for p in params if not p.random]
+    rand = [p for p in params if p.random]
+    n_samples = samples if rand else 1
+    draws = {p.key: p.draw(seed, n_samples) for p in rand}
+    grid_points = list(itertools.product(*(p.values for p in grid)))
+    n_points = n_samples * len(grid_points)
+    if n_points * len(base) > _MAX_CASES:
+        raise ScenarioError([f"{path}: sweep: {n_points * len(base)} cases are more than "
+                             f"{_MAX_CASES}"])
+    points: list[dict[str, float]] = []
+    for s in range(n_samples):
+        for g in grid_points:
+            values = {}
+            for p in params:                 # in the file's order
+                values[p.key] = draws[p.key][s] if p.random else g[grid.index(p)]
+            points.append(values)
+
+    # ---- the cases
+    width = max(4, len(str(n_points - 1)))
+    cases: list[SweepCase] = []
+    for i, values in enumerate(points):
+        for c in base:
+            applied: dict[str, float] = {}
+            for p in params:
+                for comp, var in targets[p.key]:
+                    component = c.components[comp]
+                    if var not in component.fmu.variables:
+                        continue                  # this controller has no such model parameter
+                    value = values[p.key]
+                    if p.relative:
+                        nominal = _nominal(component, var)
+                        if nominal is None or nominal == 0:
+                            add(f"sweep.parameters.{p.key}.relative",
+                                f"{comp}.{var} has no nonzero nominal value to scale")
+                            continue
+                        value = value * nominal
+                    applied[f"{comp}.{var}"] = value
+            name = f"{c.name}-p{i:0{width}d}"
+            cases.append(SweepCase(len(cases), name, c.name, dict(c.factors), i, dict(values),
+                                   applied, apply_values(c, name, applied)))
+    if problems:
+        raise ScenarioError(problems)
+    return Sweep(scenario, tuple(params), n_samples, seed, select, by, metric, plant, model,
+                 tuple(base), tuple(points), tuple(cases))
+
+
+def apply_values(case: Case, name: str, applied: dict[str, float]) -> Case:
+    """``case`` renamed ``name`` with ``applied`` (``"component.variable" -> value``) set:
+    parameters among its parameters, inputs among its input values."""
+    comps = dict(case.components)
+    for target, value in applied.items():
+        comp, _, var = target.partition(".")
+        component = comps[comp]
+        if component.fmu.variables[var].causality == "input":
+            component = dataclasses.replace(component, inputs={**component.inputs, var: value})
+        else:
+            component = dataclasses.replace(component,
+                                            parameters={**component.parameters, var: value})
+        comps[comp] = component
+    return dataclasses.replace(case, name=name, components=comps)
+
+
+def _fingerprint(case: Case) -> dict[str, Any]:
+    """What determines a base case's results, as plain data."""
+    e = case.experiment
+    return {
+        "name": case.name,
+        "experiment": [e.start, e.stop, e.step, e.tolerance],
+        "algorithm": case.algorithm,
+        "order": list(case.order),
+        "components": {n: {"fmu": c.fmu.model_name, "guid": c.fmu.guid,
+                           "parameters": c.parameters, "inputs": c.inputs,
+                           "record": list(c.record), "every": c.every}
+                       for n, c in case.components.items()},
+        "connections": [str(k) for k in case.connections],
+        "metrics": None if case.metrics is None else dataclasses.asdict(case.metrics),
+    }
+
+
+def _nominal(component, var: str) -> float | None:
+    """The value the base case gives ``var``, else the FMU's start value."""
+    if var in component.parameters:
+        return float(component.parameters[var])
+    if var in component.inputs:
+        return float(component.inputs[var])
+    start = component.fmu.variables[var].start
+    try:
+        return float(start)
+    except (TypeError, ValueError):
+        return None
