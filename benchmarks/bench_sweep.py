@@ -18,9 +18,8 @@ below 1 when other processes compete for them. Reported: ``local / serial`` (goa
 ``dask / local`` (goal ≥ 0.9), for each of ``--repeat`` rounds and for the best run of each
 mode, with the load average (the machine may be shared: other processes' load shows up
 as a lower speed-up). Each round first measures what the machine itself gives: 2
-independent busy loops run at once against one alone (on this project's VM, 2 virtual
-CPUs give about 1.4×, not 2×); the sweep's speed-up is also reported as a fraction of
-that. The three ways must give byte-identical results.
+independent busy loops run at once against one alone (a noisy probe: on this project's
+shared VM it gave 1.1–2.3×). The three ways must give byte-identical results.
 
     python benchmarks/bench_sweep.py [--repeat 1] [--cases 64] [--stop 4] [--fmu-dir DIR]
 
@@ -209,11 +208,9 @@ def main(argv=None) -> int:
                   + ("" if identical else "  RESULTS DIFFER"), flush=True)
         row["local_over_serial"] = row["local"]["cases_per_s"] / row["serial"]["cases_per_s"]
         row["dask_over_local"] = row["dask"]["cases_per_s"] / row["local"]["cases_per_s"]
-        row["local_over_serial_vs_machine"] = row["local_over_serial"] / cap["speedup"]
         print(f"round {r + 1}  local/serial {row['local_over_serial']:.2f} (goal >= 1.8; "
-              f"{100 * row['local_over_serial_vs_machine']:.0f} % of the machine's "
-              f"{cap['speedup']:.2f})   dask/local {row['dask_over_local']:.2f} (goal >= 0.9)",
-              flush=True)
+              f"machine probe {cap['speedup']:.2f})   dask/local {row['dask_over_local']:.2f} "
+              "(goal >= 0.9)", flush=True)
         rounds.append(row)
 
     best = {m: max(rd[m]["cases_per_s"] for rd in rounds) for m, _ in modes}

@@ -55,8 +55,11 @@ FIGURE_KINDS = ("response", "error", "gains")
 METRIC_NAMES = ("max_abs_error_m", "rms_error_m", "overshoot_pct", "settling_time_s",
                 "rise_time_s", "steady_state_error_m", "p_max_Pa", "p_min_Pa")
 
+#: the largest number of communication steps a scenario may ask for
+MAX_STEPS = 1e9
+
 _TOP_KEYS = ("name", "description", "connections", "experiment", "master", "components",
-             "metrics", "study")
+             "metrics", "study", "sweep")
 _PATCH_KEYS = ("experiment", "master", "components", "metrics", "connections", "description")
 _EXPERIMENT_KEYS = ("start", "stop", "step", "tolerance")
 _MASTER_KEYS = ("algorithm", "order")
@@ -604,6 +607,10 @@ def _check_structure(doc: _Doc, file: Path, probs: _Problems, known_models: list
             if vals["step"] > span:
                 probs.add(doc.where(("experiment", "step")),
                           f"the step {vals['step']!r} is longer than the run ({span!r} s)")
+            elif not (math.isfinite(span) and n <= MAX_STEPS):
+                probs.add(doc.where(("experiment", "step")),
+                          f"too many communication steps: (stop - start) / step = {n!r} "
+                          f"(at most {MAX_STEPS:.0e})")
             elif abs(n - round(n)) > 1e-9 * max(1.0, n):
                 probs.add(doc.where(("experiment", "step")),
                           f"inconsistent times: (stop - start) / step = {n!r} is not a whole "

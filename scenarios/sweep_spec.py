@@ -50,7 +50,6 @@ from typing import Any, Callable
 
 import numpy as np
 
-from . import loader
 from .loader import METRIC_NAMES, Case, Scenario, ScenarioError, load_scenario
 
 __all__ = ["SweepParameter", "SweepCase", "Sweep", "load_sweep", "apply_values",
@@ -218,21 +217,6 @@ class Sweep:
 # ----------------------------------------------------------------------------- loading
 
 @contextmanager
-def _loader_accepts_sweep():
-    """Let :func:`load_scenario` read a file with a ``[sweep]`` table (which it ignores).
-
-    The loader rejects unknown top-level keys; until it lists ``sweep`` among
-    them itself, the key is allowed for the duration of the call.
-    """
-    old = loader._TOP_KEYS
-    if "sweep" not in old:
-        loader._TOP_KEYS = tuple(old) + ("sweep",)
-    try:
-        yield
-    finally:
-        loader._TOP_KEYS = old
-
-
 def _is_number(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
@@ -413,9 +397,7 @@ def load_sweep(path: str | Path, *, fmu_dir: Path | None = None,
             add("sweep.samples", "every parameter is a grid: samples must be 1 (or left out)")
 
     try:
-        with _loader_accepts_sweep():
-            scenario = load_scenario(path, fmu_dir=fmu_dir, prepare=prepare if not problems
-                                     else None)
+        scenario = load_scenario(path, fmu_dir=fmu_dir, prepare=prepare if not problems else None)
     except ScenarioError as exc:
         raise ScenarioError(exc.problems + problems) from None
     if problems:

@@ -720,7 +720,6 @@ D2 = ("DEFECT D2: when (stop - start)/step overflows to inf (stop = 1e300 with s
       "a whole number of steps' (and perhaps bound the number of steps, e.g. <= 1e12)")
 
 
-@pytest.mark.xfail(strict=True, reason=D2)
 @pytest.mark.parametrize("times", [dict(stop=1e300, step=1e-300), dict(stop=1.0, step=5e-324),
                                    dict(start=-1e308, stop=1e308, step=1.0)],
                          ids=["huge-over-tiny", "subnormal-step", "infinite-span"])
