@@ -38,7 +38,6 @@ for entry in (ROOT, ROOT / "tests"):            # ehaplant (if not installed), t
         sys.path.insert(0, str(entry))
 
 import numpy as np  # noqa: E402
-from scipy.integrate import solve_ivp  # noqa: E402
 
 import profiles  # noqa: E402
 from ehaplant import DEFAULT_RTOL, EhaParams, Plant  # noqa: E402
@@ -70,27 +69,10 @@ def jit_compile_seconds():
 
 def lsoda_runner(params, inputs, rtol=DEFAULT_RTOL):
     """scipy LSODA restarted at every communication step, the plant's tolerances and Jacobian."""
-    P = params.kernel()
-    k = python_kernel
-    atol = [rtol * s for s in profiles.STATE_SCALE]
-
-    def f(_t, y, w, d):
-        return k.rhs(y[0], y[1], y[2], y[3], w, d, P)
-
-    def jac(_t, y, w, d):
-        J = k.jac(y[0], y[1], y[2], y[3], w, d, P)
-        return [[0.0, 1.0, 0.0, 0.0], J[0:4], J[4:8], J[8:12]]
+    kernel = python_kernel  # read now: peers.py swaps this module global for the worker's kernel
 
     def run():
-        out = np.empty((len(inputs) + 1, 4))
-        out[0] = y = params.initial_state()
-        for n, (w, d) in enumerate(inputs):
-            sol = solve_ivp(f, (n * H, (n + 1) * H), y, method="LSODA", rtol=rtol, atol=atol,
-                            jac=jac, args=(w, d))
-            if not sol.success:
-                raise RuntimeError(f"LSODA failed in step {n}: {sol.message}")
-            y = out[n + 1] = sol.y[:, -1]
-        return out
+        return profiles.scipy_solution(params, inputs, H, rtol, "LSODA", kernel)
     return run
 
 

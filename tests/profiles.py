@@ -87,10 +87,17 @@ def radau_reference(params, inputs, h: float, rtol: float = REFERENCE_RTOL):
     States at t_0 … t_n as an (n+1, 4) array; atol = rtol × STATE_SCALE. The model
     functions are the plant's own (this checks the integrator, not the model).
     """
+    return scipy_solution(params, inputs, h, rtol, "Radau")
+
+
+def scipy_solution(params, inputs, h: float, rtol: float, method: str, kernel=None):
+    """scipy ``solve_ivp(method)`` restarted at every step with the input held (see above)."""
     import numpy as np
     from scipy.integrate import solve_ivp
 
-    from ehaplant.kernel import python_kernel as k
+    from ehaplant.kernel import python_kernel
+
+    k = kernel if kernel is not None else python_kernel
 
     P = params.kernel()
     atol = [rtol * s for s in STATE_SCALE]
@@ -105,10 +112,10 @@ def radau_reference(params, inputs, h: float, rtol: float = REFERENCE_RTOL):
     out = np.empty((len(inputs) + 1, 4))
     out[0] = y = params.initial_state()
     for n, (w, d) in enumerate(inputs):
-        sol = solve_ivp(f, (n * h, (n + 1) * h), y, method="Radau", rtol=rtol, atol=atol,
+        sol = solve_ivp(f, (n * h, (n + 1) * h), y, method=method, rtol=rtol, atol=atol,
                         jac=jac, args=(w, d))
         if not sol.success:
-            raise RuntimeError(f"reference solve failed in step {n}: {sol.message}")
+            raise RuntimeError(f"{method} failed in step {n}: {sol.message}")
         y = out[n + 1] = sol.y[:, -1]
     return out
 
