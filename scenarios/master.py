@@ -203,9 +203,10 @@ class _Log:
         return list(self.messages.get(instance, ()))
 
     def clear(self) -> None:
+        # in place: the generated loop holds ``errors`` and tests it after every call
         self.messages.clear()
-        self.warnings = []
-        self.errors = {}
+        self.warnings.clear()
+        self.errors.clear()
 
 
 _LOGGER: _Log | None = None
@@ -439,7 +440,7 @@ def _loop_source(case: Case, algorithm: str, plan: _Plan, insts: dict[str, _Inst
              "        t = START + k * H",
              f"        rk = ADDR + (k - kbase) * {row_bytes}",
              f"        rk1 = rk + {row_bytes}"]
-    args = ["START", "H", "ADDR", "memmove", "chk"]
+    args = ["START", "H", "ADDR", "memmove", "chk", "ERR", "chk_log"]
     rowname = ("rk", "rk1")
     for i, name in enumerate(case.order):
         inst = insts[name]
@@ -468,10 +469,12 @@ def _loop_source(case: Case, algorithm: str, plan: _Plan, insts: dict[str, _Inst
                     body.append(f"memmove(IB{i} + {pos * 8}, {rowname[row]} + {col * 8}, {n * 8})")
                 src = f"IB{i}"
             body += [f"s = set{i}(c{i}, ivr{i}, {nin}, {src})",
-                     f"if s: chk(s, k, {name!r}, 'fmi2SetReal')"]
+                     f"if s: chk(s, k, {name!r}, 'fmi2SetReal')",
+                     f"if ERR: chk_log(k, {name!r}, 'fmi2SetReal')"]
         step = "H" if every == 1 else repr(every * h)
         body += [f"s = do{i}(c{i}, t, {step}, 1)",
-                 f"if s: chk(s, k, {name!r}, 'fmi2DoStep')"]
+                 f"if s: chk(s, k, {name!r}, 'fmi2DoStep')",
+                     f"if ERR: chk_log(k, {name!r}, 'fmi2DoStep')"]
         nout = len(plan.slices[name])
         off = plan.offsets[name] * 8
         if nout:
@@ -479,7 +482,8 @@ def _loop_source(case: Case, algorithm: str, plan: _Plan, insts: dict[str, _Inst
                                   for v in plan.slices[name]])
             args.append(f"ovr{i}")
             body += [f"s = get{i}(c{i}, ovr{i}, {nout}, rk1 + {off})",
-                     f"if s: chk(s, k, {name!r}, 'fmi2GetReal')"]
+                     f"if s: chk(s, k, {name!r}, 'fmi2GetReal')",
+                     f"if ERR: chk_log(k, {name!r}, 'fmi2GetReal')"]
         if every == 1:
             lines += ["        " + b for b in body]
         else:
@@ -530,7 +534,6 @@ def run_case(case: Case, *, csv_path: Path | None = None, algorithm: str | None 
     buf = np.zeros((chunk + 1, plan.ncols))
     addr = buf.ctypes.data
     kbase = 0
-    done = 0                      # rows 0..done-1 are complete
 
     def emit(nrows: int, first_k: int) -> None:
         rows = buf[:nrows]
@@ -557,16 +560,49 @@ def run_case(case: Case, *, csv_path: Path | None = None, algorithm: str | None 
                 off = plan.offsets[name]
                 buf[0, off:off + len(names)] = vals
 
+        owner = [("", "")] * plan.ncols              # column -> (component, variable)
+        for name, names in plan.slices.items():
+            for j, v in enumerate(names):
+                owner[plan.offsets[name] + j] = (name, v)
+
+        def check_finite(r0: int, r1: int, kbase: int) -> None:
+            """Refuse a NaN or inf among the outputs fetched into rows r0..r1-1."""
+            rows = buf[r0:r1, 1:]
+            if np.isfinite(rows).all():
+                return
+            r, j = np.argwhere(~np.isfinite(rows))[0]
+            comp, var = owner[j + 1]
+            k = kbase + r0 + int(r) - 1              # the step that produced row r0 + r
+            state["k_fail"] = k
+            t_out = exp.start + (k + 1) * exp.step
+            raise FmiError(comp, insts[comp].model, "fmi2DoStep" if k >= 0 else "fmi2GetReal",
+                           None, exp.start + max(k, 0) * exp.step, log.last(comp),
+                           f"returned OK, but output {var} = {float(rows[r, j])!r} is not finite "
+                           f"(at t = {t_out!r} s)" if k >= 0 else
+                           f"output {var} = {float(rows[r, j])!r} is not finite at the start")
+
+        check_finite(0, 1, 0)                         # the outputs at t_0
+
         def chk(status: int, k: int, comp: str, function: str) -> None:
             t = exp.start + k * exp.step
             if status == 1:
                 log.warnings.append(f"{comp}: {function} returned Warning at t = {t!r} s")
                 return
+            check_finite(1, k - kbase + 2, kbase)     # did a non-finite output come first?
             state["k_fail"] = k
             raise FmiError(comp, insts[comp].model, function, status, t, log.last(comp))
 
+        def chk_log(k: int, comp: str, function: str) -> None:
+            # an error logged with status OK (all PythonFMU can do outside do-step),
+            # seen right after the call that logged it
+            check_finite(1, k - kbase + 2, kbase)
+            state["k_fail"] = k
+            bad = comp if comp in log.errors else next(iter(log.errors))
+            insts[bad].check_log(function if bad == comp else "an FMI call",
+                                 exp.start + k * exp.step)
+
         ns = {"START": exp.start, "H": exp.step, "ADDR": addr, "memmove": ctypes.memmove,
-              "chk": chk}
+              "chk": chk, "ERR": log.errors, "chk_log": chk_log}
         src = _loop_source(case, algorithm, plan, insts, ns)
         exec(compile(src, f"<master loop {case.name}>", "exec"), ns)
         segment = ns["segment"]
@@ -578,10 +614,7 @@ def run_case(case: Case, *, csv_path: Path | None = None, algorithm: str | None 
             while k < n_steps:
                 k1 = min(k + chunk, n_steps)
                 segment(k, k1, kbase)
-                if log.errors:                       # errors logged with status OK
-                    bad = next(iter(log.errors))
-                    state["k_fail"] = k
-                    insts[bad].check_log("fmi2SetReal/fmi2GetReal", exp.start + k1 * exp.step)
+                check_finite(k - kbase + 1, k1 - kbase + 1, kbase)
                 k = k1
                 if k - kbase == chunk:               # rows kbase..k-1 are complete
                     emit(chunk, kbase)

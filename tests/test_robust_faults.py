@@ -18,7 +18,7 @@ naming the component (and its model), the FMI call, t = 0.05 s and the FMU's mes
 complete, finite and equal to the healthy run's; the healthy cases before and after
 ran to the end.
 
-Defects are marked ``xfail(strict=True, reason="DEFECT: ...")``.
+The defects these tests found (D9, D10) are fixed; see the note below the constants.
 """
 from __future__ import annotations
 
@@ -40,22 +40,13 @@ STEP, STOP, T_FAIL = 0.01, 0.2, 0.05
 N_ROWS = round(STOP / STEP) + 1                   # 21 rows: t = 0 … 0.2
 N_KEPT = round(T_FAIL / STEP) + 1                 # 6 rows: t = 0 … 0.05
 
-D_NONFINITE = (
-    "DEFECT: the master never checks outputs for NaN/inf (scenarios/master.py, run_case): a "
-    "component whose do-step returns OK with a non-finite output runs to the end, the case is "
-    "'ok' (exit 0) and the CSV holds NaN/inf rows. Fix: after each segment() chunk check "
-    "np.isfinite on buf[1:nrows] (the fetched outputs), and at the first bad row raise "
-    "FmiError(component of that column, model, 'fmi2GetReal', None, t_k, log, 'output y is not "
-    "finite (nan)') with state['k_fail'] = k-1 so that the rows before it are emitted")
-D_LOGGED = (
-    "DEFECT: an error logged with status OK (every PythonFMU error outside do-step is "
-    "reported this way) is only noticed at the end of the 500-step chunk "
-    "(scenarios/master.py, run_case: `if log.errors:` after segment()); the error then "
-    "names 'fmi2SetReal/fmi2GetReal' and t = end of the chunk (0.2 s here, the fault was at "
-    "0.05 s), and state['k_fail'] = k (the chunk's first step) throws away the healthy rows "
-    "t = 0.01 … 0.05. Fix: in the generated loop test the logger's error dict after every "
-    "call (`if ERR: chk_log(k, name, 'fmi2DoStep')`; one dict truth test per call) so the "
-    "call, the time and the last good row are exact")
+# Two defects found by these tests and fixed in scenarios/master.py (run_case):
+# - D9: outputs were never checked for NaN/inf, so a component returning OK with a
+#   non-finite output ran to the end as 'ok'. Now every chunk of fetched outputs is
+#   checked and the case stops at the step that produced it, keeping the rows before.
+# - D10: an error logged with status OK (all PythonFMU can do outside do-step) was only
+#   noticed at the end of a 500-step chunk, naming the wrong call and time and dropping
+#   the healthy rows of that chunk. Now the log is tested after every FMI call.
 
 
 def _scenario_faults(d: Path) -> Path:
@@ -158,6 +149,40 @@ def diverge(tmp_path_factory) -> Run:
     return _run(_scenario_diverge(d), d / "out", "--fmu-dir", str(fmu_dir), "--no-build")
 
 
+@pytest.fixture(scope="module")
+def upstream(tmp_path_factory) -> Run:
+    """A NaN output whose consumer then fails in the same step: the NaN is the cause."""
+    d = tmp_path_factory.mktemp("robust_upstream")
+    build_faulty_fmus(d)
+    path = d / "upstream.toml"
+    path.write_text(f"""name = "upstream"
+connections = ["nan.y -> dut.u"]
+[experiment]
+stop = {STOP}
+step = {STEP}
+[components.nan]
+fmu = "RbfNan.fmu"
+inputs = {{ u = 0.0 }}
+record = ["y"]
+[components.dut]
+fmu = "RbfDiscard.fmu"
+record = ["y"]
+[master]
+algorithm = "gauss-seidel"
+order = ["nan", "dut"]
+""")
+    return _run(path, d / "out")
+
+
+def test_a_non_finite_output_is_named_before_the_failure_it_causes(upstream):
+    assert upstream.proc.returncode == 1, _crash_text(upstream)
+    err = upstream.summary["cases"]["upstream"]["error"]
+    assert err.startswith("nan (RbfNan): fmi2DoStep failed at t = 0.05 s"), err
+    assert "output y = nan is not finite" in err, err
+    cols, data = upstream.csv("upstream")
+    assert data.shape[0] == N_KEPT and np.all(np.isfinite(data))
+
+
 def _crash_text(run: Run) -> str:
     return f"exit {run.proc.returncode}\n{run.proc.stderr[-3000:]}"
 
@@ -184,12 +209,9 @@ def test_healthy_cases_before_and_after_the_faults_run_to_the_end(faults, case):
 FAULT_CASES = [
     pytest.param("discard", "RbfDiscard", "fmi2DoStep", (T_FAIL,), id="returns-error"),
     pytest.param("raise", "RbfRaise", "fmi2DoStep", (T_FAIL,), id="raises"),
-    pytest.param("nan", "RbfNan", None, (T_FAIL, T_FAIL + STEP), id="nan-output",
-                 marks=pytest.mark.xfail(strict=True, reason=D_NONFINITE)),
-    pytest.param("inf", "RbfInf", None, (T_FAIL, T_FAIL + STEP), id="inf-output",
-                 marks=pytest.mark.xfail(strict=True, reason=D_NONFINITE)),
-    pytest.param("logerror", "RbfLogError", "fmi2DoStep", (T_FAIL,), id="logs-error-returns-ok",
-                 marks=pytest.mark.xfail(strict=True, reason=D_LOGGED)),
+    pytest.param("nan", "RbfNan", None, (T_FAIL, T_FAIL + STEP), id="nan-output"),
+    pytest.param("inf", "RbfInf", None, (T_FAIL, T_FAIL + STEP), id="inf-output"),
+    pytest.param("logerror", "RbfLogError", "fmi2DoStep", (T_FAIL,), id="logs-error-returns-ok"),
 ]
 
 
