@@ -216,6 +216,11 @@ class SampledController:
         """The held outputs, in ``OUTPUTS`` order (the inputs are not needed)."""
         return self._held
 
+    def step_outputs(self, t: float, h: float, *inputs: float) -> tuple[float, ...]:
+        """``step(t, h, *inputs)``, then the held outputs."""
+        self.step(t, h, *inputs)
+        return self._held
+
 
 class FuzzyScheduled:
     """Mixin placed before a controller class: its three gains re-scheduled at every sample.

@@ -25,17 +25,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ehaplant.interface import Signal, check_positive, param
-from ehaplant.kernel import python_kernel
+from ehaplant.kernel import compiled_kernel, default_kernel, python_kernel
 
 from .base import INPUT_NAMES, NominalPlantParams, SampledController
 
 __all__ = ["LFC", "LfcParams", "LFC_GAINS", "check_hurwitz"]
 
 LFC_GAINS = (90.0, 2700.0, 27000.0)  # (s + 30)^3
-
-_pocv = python_kernel.pocv
-_relief = python_kernel.relief
-_friction = python_kernel.friction
 
 
 def check_hurwitz(obj, k1: str, k2: str, k3: str) -> None:
@@ -99,35 +95,39 @@ class LFC(SampledController):
         super()._configure()
         p = self.params
         P = p.plant_params().kernel()
-        self._P = P
-        # A1, A2, V01, V02, m_p, beta_e, sigma_p, C_leak, K_sp, B_v, omega_max, h = Ts/2
-        self._c = (P[0], P[1], P[3], P[4], P[5], P[6], P[7], P[9], P[22], P[23], P[8],
-                   0.5 * float(p.Ts))
+        kernel = default_kernel()        # the plant's kernel (EHA_KERNEL): Python or numba
+        self._kernel_name = kernel.name
+        self._gammas = kernel.gammas
+        self._P = kernel.pack(P)
+        self._wmax = P[8]                 # omega_max
+        self._h_mid = 0.5 * float(p.Ts)   # the middle of the hold interval
 
     def _reset_state(self) -> None:
         self._nu_prev = 0.0
 
+    # the kernel's functions are not copied or pickled (an FMU state holds the core)
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state.pop("_gammas", None)
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        if "_kernel_name" in state:
+            kernel = (compiled_kernel() if state["_kernel_name"] == "numba" else None) or python_kernel
+            self._gammas = kernel.gammas
+            self._P = kernel.pack([float(c) for c in self._P])
+
     def gammas(self, x: float, v: float, p1: float, p2: float) -> tuple[float, float, float, float]:
-        """(γ1, γ2, γ3, γ4) of the nominal third-order model at (x, v, p1, p2)."""
-        A1, A2, V01, V02, m, beta, sigma, Cleak, Ksp, Bv, _, _ = self._c
-        P = self._P
-        D1 = beta / (V01 + A1 * x)
-        D2 = beta / (V02 - A2 * x)
-        Qi = Cleak * (p1 - p2)
-        Q13i = _pocv(p1, p2, P)[0] - _relief(p1, P)[0] - Qi
-        Q24i = _pocv(p2, p1, P)[0] - _relief(p2, P)[0] + Qi
-        AD1 = A1 * D1
-        AD2 = A2 * D2
-        return ((Bv + _friction(v, P)[1]) / m,
-                (Ksp + A1 * AD1 + A2 * AD2) / m,
-                (AD1 * Q13i - AD2 * Q24i) / m,
-                (AD1 + AD2) * sigma / m)
+        """(γ1, γ2, γ3, γ4) of the nominal third-order model at (x, v, p1, p2)
+        (``ehaplant.kernel``'s ``gammas`` with the controller's nominal parameters)."""
+        return self._gammas(x, v, p1, p2, self._P)
 
     def update(self, t: float, yd: float, yd_dot: float, yd_ddot: float, yd_dddot: float,
                x: float, v: float, a: float, p1: float, p2: float) -> float:
         """One sample at ``t``; returns omega [rad/s] and holds (omega, k1, k2, k3)."""
-        h = self._c[11]
-        wmax = self._c[10]
+        h = self._h_mid
+        wmax = self._wmax
         e = yd - x
         de = yd_dot - v
         k1, k2, k3 = self._schedule(e, de)
@@ -135,7 +135,7 @@ class LFC(SampledController):
         x_m = x + v * h + 0.5 * a * h * h
         v_m = v + a * h
         a_m = a + self._nu_prev * h
-        g1, g2, g3, g4 = self.gammas(x_m, v_m, p1, p2)
+        g1, g2, g3, g4 = self._gammas(x_m, v_m, p1, p2, self._P)
         omega = (g1 * a_m + g2 * v_m - g3 + nu) / g4
         omega = -wmax if omega < -wmax else wmax if omega > wmax else omega
         self._nu_prev = nu

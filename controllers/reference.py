@@ -201,3 +201,8 @@ class Reference:
     def outputs(self, *inputs: float) -> tuple[float, float, float, float]:
         """(yd, yd_dot, yd_ddot, yd_dddot) at the current time."""
         return self._held
+
+    def step_outputs(self, t: float, h: float) -> tuple[float, float, float, float]:
+        """``step(t, h)``, then the outputs at ``t + h``."""
+        self.step(t, h)
+        return self._held

@@ -20,6 +20,8 @@ The component protocol every core follows (plant, controllers, reference)::
         def reset(self, start_time=0.0): ...         # initial state
         def step(self, t, h, *inputs): ...           # advance [t, t+h], inputs in INPUTS order
         def outputs(self, *inputs) -> tuple: ...     # values in OUTPUTS order
+        def step_outputs(self, t, h, *inputs) -> tuple: ...  # optional: step(), then
+                                     # outputs(*inputs) in one call (used when defined)
 
 A core's whole state is its instance ``__dict__``: ``copy.deepcopy`` and
 ``pickle`` of the object capture and restore it completely.

@@ -7,7 +7,8 @@ of the 4-state model ``[x, v, p1, p2]`` are unrolled into scalars: that is the
 fastest form for both.
 
 ``make_kernel(decorate)`` builds the kernel with ``decorate`` applied to every
-function (identity or ``numba.njit``); ``P`` is ``EhaParams.kernel()``.
+function (identity or ``numba.njit``); ``P`` is ``EhaParams.kernel()`` in the form
+``kernel.pack(P)`` gives (a tuple; a float64 array for numba, faster to pass).
 """
 from __future__ import annotations
 
@@ -281,9 +282,45 @@ def make_kernel(decorate):
             return y0, y1, y2, y3, h_next, acc, rej, STATUS_NONFINITE
         return y0, y1, y2, y3, h_next, acc, rej, STATUS_OK
 
+    @decorate
+    def advance_outputs(y0, y1, y2, y3, omega, d, T, h, hmax, rtol, atol, P):
+        """``advance``, then the plant's outputs at the new state, in one call.
+
+        Returns advance's 8 values followed by (a, pL, q_pump, F_friction).
+        """
+        x, v, p1, p2, h_next, acc, rej, status = advance(y0, y1, y2, y3, omega, d, T, h, hmax,
+                                                         rtol, atol, P)
+        a = rhs(x, v, p1, p2, omega, d, P)[1]
+        wmax = P[8]
+        w = min(max(omega, -wmax), wmax)
+        return (x, v, p1, p2, h_next, acc, rej, status,
+                a, p1 - P[1] / P[0] * p2, P[7] * w, friction(v, P)[0])
+
+    @decorate
+    def gammas(x, v, p1, p2, P):
+        """(γ1, γ2, γ3, γ4) of the third-order model x''' = −γ1·a − γ2·v + γ3 + γ4·ω.
+
+        γ1 = (B_v + F_f′(v))/m, γ2 = (K_sp + A1²Δ1 + A2²Δ2)/m,
+        γ3 = (A1Δ1(Q1v − Q3v − Q_i) − A2Δ2(Q2v − Q4v + Q_i))/m, γ4 = (A1Δ1 + A2Δ2)σ_p/m,
+        Δ1 = β_e/(V01 + A1·x), Δ2 = β_e/(V02 − A2·x) (spec section 2: the LFC's model).
+        """
+        A1 = P[0]; A2 = P[1]; V01 = P[3]; V02 = P[4]; m = P[5]; beta = P[6]
+        sigma = P[7]; Cleak = P[9]; Ksp = P[22]; Bv = P[23]
+        AD1 = A1 * (beta / (V01 + A1 * x))
+        AD2 = A2 * (beta / (V02 - A2 * x))
+        Qi = Cleak * (p1 - p2)
+        Q13i = pocv(p1, p2, P)[0] - relief(p1, P)[0] - Qi
+        Q24i = pocv(p2, p1, P)[0] - relief(p2, P)[0] + Qi
+        return ((Bv + friction(v, P)[1]) / m,
+                (Ksp + A1 * AD1 + A2 * AD2) / m,
+                (AD1 * Q13i - AD2 * Q24i) / m,
+                (AD1 + AD2) * sigma / m)
+
     return SimpleNamespace(orifice=orifice, smooth_step=smooth_step, pocv=pocv, relief=relief,
                            friction=friction, end_stop=end_stop, rhs=rhs, jac=jac, lu=lu,
-                           solve=solve, rodas_step=rodas_step, advance=advance)
+                           solve=solve, rodas_step=rodas_step, advance=advance,
+                           advance_outputs=advance_outputs, gammas=gammas,
+                           pack=tuple, name="custom")
 
 
 def _identity(fn):
@@ -304,8 +341,12 @@ def compiled_kernel():
             import numba
         except ImportError:
             return None
+        import numpy as np
+
         _compiled = make_kernel(numba.njit(cache=False, fastmath=False, error_model="numpy"))
         _compiled.name = "numba"
+        # constants as a float64 array: numba unboxes a 30-tuple in ~0.5 µs per call
+        _compiled.pack = lambda values: np.array(values, dtype=np.float64)
     return _compiled
 
 

@@ -69,18 +69,26 @@ class Plant:
         name = state["kernel"]
         state["kernel"] = (compiled_kernel() if name == "numba" else None) or python_kernel
         self.__dict__.update(state)
+        self._pack()  # the kernel's own form of the constants (the kernel may differ)
+
+    def _pack(self) -> None:
+        pack = self.kernel.pack
+        self._K = self.params.kernel()   # the constants as Python floats, for the checks here
+        self._P = pack(self._K)
+        self._atol = pack(self.atol)
 
     def set_tolerance(self, rtol: float) -> None:
         if not (math.isfinite(rtol) and 0 < rtol < 1):
             raise ValueError(f"relative tolerance rtol must be in (0, 1), got {rtol!r}")
         self.rtol = float(rtol)
         self.atol = tuple(self.rtol * s for s in STATE_SCALE)
+        self._atol = self.kernel.pack(self.atol)
 
     SAMPLED = False
 
     def reset(self, start_time: float = 0.0) -> None:
         """Back to the initial state of the parameter set (spec: force balance at x0)."""
-        self._P = self.params.kernel()
+        self._pack()
         self.state = self.params.initial_state()
         self.h_next = 1e-5
         self.time = float(start_time)
@@ -89,14 +97,22 @@ class Plant:
 
     def step(self, t: float, h: float, omega: float, F_load: float) -> None:
         """Advance from ``t`` to ``t + h`` with ``omega`` and ``F_load`` held."""
+        self._advance(self.kernel.advance, t, h, omega, F_load)
+
+    def step_outputs(self, t: float, h: float, omega: float, F_load: float) -> tuple[float, ...]:
+        """``step(t, h, omega, F_load)``, then ``outputs(omega, F_load)``: one kernel call."""
+        r = self._advance(self.kernel.advance_outputs, t, h, omega, F_load)
+        return (r[0], r[1], r[8], r[2], r[3], r[9], r[10], r[11])
+
+    def _advance(self, advance, t: float, h: float, omega: float, F_load: float) -> tuple:
         if not (math.isfinite(h) and h > 0):
             raise ValueError(f"step size must be positive and finite, got {h!r}")
         if not (math.isfinite(omega) and math.isfinite(F_load)):
             raise ValueError(f"inputs must be finite, got omega={omega!r}, F_load={F_load!r}")
         x, v, p1, p2 = self.state
         try:
-            r = self.kernel.advance(x, v, p1, p2, omega, F_load, h, self.h_next, H_MAX,
-                                    self.rtol, self.atol, self._P)
+            r = advance(x, v, p1, p2, omega, F_load, h, self.h_next, H_MAX, self.rtol, self._atol,
+                        self._P)
         except ArithmeticError as exc:  # the plain-Python kernel: a zero pivot or a 0/0
             raise PlantError(f"plant integration failed in [{t!r}, {t + h!r}] s: "
                              f"{type(exc).__name__}: {exc}") from exc
@@ -106,20 +122,22 @@ class Plant:
             what = "a non-finite state" if r[7] == STATUS_NONFINITE else "a step size below 1e-12·h"
             raise PlantError(f"plant integration failed in [{t!r}, {t + h!r}] s: {what} "
                              f"(state x={r[0]!r}, v={r[1]!r}, p1={r[2]!r}, p2={r[3]!r})")
-        P = self._P
-        if not (P[3] + P[0] * r[0] > 0 and P[4] - P[1] * r[0] > 0):
+        K = self._K
+        if not (K[3] + K[0] * r[0] > 0 and K[4] - K[1] * r[0] > 0):
             raise PlantError(f"plant left its stroke in [{t!r}, {t + h!r}] s: x={r[0]!r} m empties a "
                              f"chamber (V_line={self.params.V_line!r} m3 is smaller than the end-stop "
                              f"penetration times the piston area)")
         self.state = (r[0], r[1], r[2], r[3])
         self.h_next = r[4]
         self.time = t + h
+        return r
 
     def outputs(self, omega: float, F_load: float) -> tuple[float, ...]:
         """Outputs at the current state with the given inputs, in ``OUTPUTS`` order."""
         x, v, p1, p2 = self.state
-        P = self._P
-        a = self.kernel.rhs(x, v, p1, p2, omega, F_load, P)[1]
-        wmax = P[8]
+        P, K = self._P, self._K
+        kernel = self.kernel
+        a = kernel.rhs(x, v, p1, p2, omega, F_load, P)[1]
+        wmax = K[8]
         w = min(max(omega, -wmax), wmax)
-        return (x, v, a, p1, p2, p1 - P[1] / P[0] * p2, P[7] * w, self.kernel.friction(v, P)[0])
+        return (x, v, a, p1, p2, p1 - K[1] / K[0] * p2, K[7] * w, kernel.friction(v, P)[0])

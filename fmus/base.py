@@ -104,6 +104,7 @@ class CoreSlave(Fmi2Slave):
         self._n_core_params = len(dataclasses.fields(cls.Params))
         self._feedthrough = (not getattr(cls, "SAMPLED", True)
                              and any(s.depends_on for s in self.specs if s.causality == "output"))
+        self._fused = hasattr(cls, "step_outputs")   # step and outputs in one call
         self._phase = _INSTANTIATED
         self._time = 0.0
         self._start_time = 0.0
@@ -229,8 +230,11 @@ class CoreSlave(Fmi2Slave):
                            enter_error=False)
                 return False
             core = self.core
-            core.step(current_time, step_size, *u)
-            outs = core.outputs(*u)
+            if self._fused:
+                outs = core.step_outputs(current_time, step_size, *u)
+            else:
+                core.step(current_time, step_size, *u)
+                outs = core.outputs(*u)
             total = sum(outs)
             if total - total != 0.0 and not all(map(_isfinite, outs)):
                 i = next(i for i, x in enumerate(outs) if not _isfinite(x))

@@ -114,14 +114,17 @@ def run_direct(case: Case, *, algorithm: str | None = None,
         if len(init_o[name]) != len(out_names):
             raise ValueError(f"{name}: outputs() gives {len(init_o[name])} values, OUTPUTS "
                              f"declares {len(out_names)}")
-        ns[f"step{i}"] = core.step
-        ns[f"outs{i}"] = core.outputs
         every = comp.every
         tup = "(" + ", ".join(terms) + ("," if len(terms) == 1 else "") + ")"
         step = "H" if every == 1 else repr(every * exp.step)
-        body = [f"u{i} = {tup}",
-                f"step{i}(t, {step}, *u{i})",
-                f"o{i} = outs{i}(*u{i})"]
+        body = [f"u{i} = {tup}"]
+        if hasattr(core, "step_outputs"):                # one call, as the FMU layer does
+            ns[f"so{i}"] = core.step_outputs
+            body.append(f"o{i} = so{i}(t, {step}, *u{i})")
+        else:
+            ns[f"step{i}"] = core.step
+            ns[f"outs{i}"] = core.outputs
+            body += [f"step{i}(t, {step}, *u{i})", f"o{i} = outs{i}(*u{i})"]
         if every == 1:
             lines += ["        " + b for b in body]
         else:
