@@ -15,10 +15,13 @@ hard-coded here.
 """
 from __future__ import annotations
 
+import bisect
 import hashlib
 import itertools
 import math
 import re
+import reprlib
+import string
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -57,6 +60,10 @@ METRIC_NAMES = ("max_abs_error_m", "rms_error_m", "overshoot_pct", "settling_tim
 
 #: the largest number of communication steps a scenario may ask for
 MAX_STEPS = 1e9
+#: the largest number of cases a study may expand into
+MAX_CASES = 10_000
+#: the range of an FMI 2 Integer (a C int)
+INT_RANGE = (-2**31, 2**31 - 1)
 
 _TOP_KEYS = ("name", "description", "connections", "experiment", "master", "components",
              "metrics", "study", "sweep")
@@ -70,8 +77,13 @@ _COMPARE_KEYS = ("factor", "metric", "where", "pairs")
 _PUBLISHED_KEYS = ("source", "metric", "values", "eta_pct")
 _FIGURE_KEYS = ("file", "kind", "cases", "title", "variables", "window")
 
-_NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
-_LEVEL_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.+]*$")
+# used with fullmatch: "$" would also match before a final line break
+_NAME_RE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+_LEVEL_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.+]*")
+_FILE_NAME_RE = re.compile(r"[A-Za-z0-9_.+-]+")
+_PNG_RE = re.compile(r"[A-Za-z0-9_.+-]+\.png")
+_BARE_KEY_RE = re.compile(r"[A-Za-z0-9_-]+")
+_PLAIN_RE = re.compile(r"[A-Za-z0-9_.+\-\[\]]{1,80}")
 _CONN_RE = re.compile(r"^\s*([^\s.]+)\.(\S+)\s*->\s*([^\s.]+)\.(\S+)\s*$")
 
 DEFAULTS = {"start": 0.0, "tolerance": 1e-6, "algorithm": "gauss-seidel"}
@@ -289,16 +301,83 @@ def read_fmu_info(path: Path) -> FmuInfo:
 
 # ----------------------------------------------------------------------------- helpers
 
+_TOML_ESCAPES = {'"': '\\"', "\\": "\\\\", "\b": "\\b", "\t": "\\t", "\n": "\\n",
+                 "\f": "\\f", "\r": "\\r"}
+
+
+def _toml_string(s: str) -> str:
+    """``s`` as a TOML basic string: quotes, backslashes and unprintable characters escaped."""
+    out = []
+    for ch in s:
+        if ch in _TOML_ESCAPES:
+            out.append(_TOML_ESCAPES[ch])
+        elif not ch.isprintable():
+            out.append(f"\\u{ord(ch):04x}" if ord(ch) < 0x10000 else f"\\U{ord(ch):08x}")
+        else:
+            out.append(ch)
+    return '"' + "".join(out) + '"'
+
+
 def _key(path: tuple) -> str:
-    """Dotted TOML key of a path, quoting parts that are not bare keys; ints index arrays."""
+    """Dotted TOML key of a path, quoting parts that are not bare keys; ints index arrays.
+
+    A quoted part is escaped like a TOML basic string, so the key is always one line.
+    """
     out = ""
     for p in path:
         if isinstance(p, int):
             out += f"[{p}]"
         else:
-            s = p if re.match(r"^[A-Za-z0-9_-]+$", p) else '"' + p.replace('"', '\\"') + '"'
+            s = p if _BARE_KEY_RE.fullmatch(p) else _toml_string(p)
             out += ("." if out else "") + s
     return out or "(top level)"
+
+
+_REPR = reprlib.Repr()
+_REPR.maxstring = _REPR.maxother = 120
+_REPR.maxlong = 40
+_REPR.maxlist = _REPR.maxtuple = _REPR.maxset = 8
+_REPR.maxdict = 6
+_REPR.maxlevel = 3
+
+
+def _show(v: Any) -> str:
+    """A value from the file for a message: its repr, shortened (a few hundred characters
+    at most) and on one line."""
+    try:
+        return _REPR.repr(v)
+    except ValueError:                  # an integer beyond Python's str conversion limit
+        return f"<an integer of {v.bit_length()} bits>"
+
+
+def _name(s: Any) -> str:
+    """A name from the file for a message: as it is if plain (letters, digits and
+    ``_.+-[]``, at most 80 characters), else quoted and shortened by :func:`_show`."""
+    return s if isinstance(s, str) and _PLAIN_RE.fullmatch(s) else _show(s)
+
+
+def _names(items: Iterable, limit: int = 20) -> str:
+    """Names for a list in a message (``a, b, c``), at most ``limit`` of them."""
+    items = list(items)
+    out = ", ".join(_name(x) for x in items[:limit])
+    if len(items) > limit:
+        out += f", ... ({len(items) - limit} more)"
+    return out
+
+
+def _ref(comp: str, var: str) -> str:
+    """``component.variable`` for a message (quoted unless plain)."""
+    return _name(f"{comp}.{var}")
+
+
+def _clip(text: str, limit: int = 300) -> str:
+    """Shorten a message from elsewhere (an exception) to ``limit`` characters."""
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+# every character that could break a problem's line, escaped as a last resort
+_ONE_LINE = {c: f"\\x{c:02x}" for c in [*range(0x20), *range(0x7F, 0xA0)]} | {
+    0x2028: "\\u2028", 0x2029: "\\u2029"}
 
 
 def _typename(v: Any) -> str:
@@ -321,6 +400,17 @@ def _is_number(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
+def _finite_number(v: Any) -> bool:
+    """A number (not a boolean) that is finite as a float: TOML integers are unbounded,
+    and one beyond the float range is not a finite number either."""
+    if not _is_number(v):
+        return False
+    try:
+        return math.isfinite(float(v))
+    except OverflowError:
+        return False
+
+
 class _Problems:
     """Collects ``file: key: message`` lines, each once, in the order found."""
 
@@ -330,7 +420,7 @@ class _Problems:
         self._seen: set[str] = set()
 
     def add(self, key: str, message: str) -> None:
-        text = f"{self.file}: {key}: {message}"
+        text = f"{self.file}: {key.translate(_ONE_LINE)}: {message.translate(_ONE_LINE)}"
         if text not in self._seen:
             self._seen.add(text)
             self.items.append(text)
@@ -392,8 +482,258 @@ def _check_keys(table: Any, allowed: Iterable[str], path: tuple, doc: _Doc, prob
     for k in table:
         if k not in allowed:
             probs.add(doc.where(path + (k,)),
-                      f"unknown key {k!r} in {what} (allowed: {', '.join(allowed)})")
+                      f"unknown key {_show(k)} in {what} (allowed: {', '.join(allowed)})")
     return True
+
+
+def _parse_case_name(template: str, factors: list[str]):
+    """Split a ``study.case_name`` template into (literal text, factor or None) pieces.
+
+    Only bare ``{factor}`` fields are allowed: no conversion, format spec, attribute or
+    index (``str.format`` would build whatever string a spec asks for, of any size).
+    Returns ``(pieces, None)`` or ``(None, why)``.
+    """
+    try:
+        parsed = list(string.Formatter().parse(template))
+    except ValueError as exc:                             # a single '{' or '}'
+        return None, f"cannot fill the template {_show(template)}: {exc}"
+    pieces: list[tuple[str, str | None]] = []
+    for literal, fname, spec, conversion in parsed:
+        if fname is None:
+            pieces.append((literal, None))
+            continue
+        if not spec and conversion is None and fname in factors:
+            pieces.append((literal, fname))
+            continue
+        if spec or conversion is not None or not _NAME_RE.fullmatch(fname):
+            whole = "{" + fname + (f"!{conversion}" if conversion else "") + \
+                    (f":{spec}" if spec else "") + "}"
+            return None, (f"only {{factor}} fields are allowed (factors: {_names(factors)}), "
+                          f"got {_show(whole)}")
+        return None, (f"cannot fill the template {_show(template)}: unknown field "
+                      f"{_show(fname)} (factors: {_names(factors)})")
+    return pieces, None
+
+
+_TOML_AT_RE = re.compile(r"\(at (?:line (\d+), column \d+|end of document)\)$")
+
+
+def _toml_problem(text: str, message: str) -> tuple[str, str]:
+    """(key, message) for a file that tomllib refuses.
+
+    A key given twice is named with both lines (tomllib gives only the position of the
+    second, or "end of document"); otherwise tomllib's message is kept, with the text of
+    the line it points at.
+    """
+    m = _TOML_AT_RE.search(message)
+    line = int(m.group(1)) if m and m.group(1) else None
+    if message.startswith("Cannot overwrite a value"):
+        twice = _key_given_twice(text)
+        if twice is not None:
+            key, first, (start, end), last = twice
+            if (start <= line <= end) if line is not None else last:
+                return _key(key), f"given twice (lines {first} and {start})"
+    out = f"invalid TOML: {message}"
+    lines = text.split("\n")
+    if line is not None and 1 <= line <= len(lines) and lines[line - 1].strip():
+        out += f": {_show(lines[line - 1].strip())}"
+    return "(file)", out
+
+
+_TOML_KEY_ESCAPES = {"b": "\b", "t": "\t", "n": "\n", "f": "\f", "r": "\r", '"': '"',
+                     "\\": "\\"}
+
+
+class _ScanError(Exception):
+    pass
+
+
+def _key_given_twice(text: str):
+    """A cheap scan of a TOML file for the first key assigned twice in one table.
+
+    Follows ``[table]`` and ``[[array]]`` headers (each array element is a table of its
+    own), ``key = value`` lines with dotted and quoted keys, and values over several lines
+    (arrays, inline tables, multi-line strings); a key assigned a value and later used as
+    a table counts as given twice too. Returns ``(path, first line, (start, end) lines of
+    the second, whether the second is the file's last statement)`` or None (none found,
+    or the file is too broken to follow).
+    """
+    newlines = [m.start() for m in re.finditer("\n", text)]
+
+    def line_of(pos: int) -> int:
+        return bisect.bisect_left(newlines, pos) + 1
+
+    n = len(text)
+    pos = 0
+
+    def skip_ws(p: int) -> int:
+        while p < n and text[p] in " \t\r":
+            p += 1
+        return p
+
+    def basic_string(p: int) -> tuple[str, int]:         # p at the opening quote
+        out, p = [], p + 1
+        while p < n:
+            c = text[p]
+            if c == '"':
+                return "".join(out), p + 1
+            if c == "\n":
+                break
+            if c == "\\":
+                e = text[p + 1:p + 2]
+                if e in _TOML_KEY_ESCAPES:
+                    out.append(_TOML_KEY_ESCAPES[e])
+                    p += 2
+                    continue
+                width = {"u": 4, "U": 8}.get(e)
+                digits = text[p + 2:p + 2 + width] if width else ""
+                try:
+                    out.append(chr(int(digits, 16)))
+                except ValueError:
+                    raise _ScanError from None
+                p += 2 + width
+                continue
+            out.append(c)
+            p += 1
+        raise _ScanError
+
+    def key(p: int) -> tuple[tuple[str, ...], int]:
+        parts = []
+        while True:
+            p = skip_ws(p)
+            if text.startswith('"', p):
+                part, p = basic_string(p)
+            elif text.startswith("'", p):
+                end = text.find("'", p + 1)
+                if end < 0 or "\n" in text[p:end]:
+                    raise _ScanError
+                part, p = text[p + 1:end], end + 1
+            else:
+                m = _BARE_KEY_RE.match(text, p)
+                if m is None:
+                    raise _ScanError
+                part, p = m.group(), m.end()
+            parts.append(part)
+            p = skip_ws(p)
+            if not text.startswith(".", p):
+                return tuple(parts), p
+            p += 1
+
+    def end_of_line(p: int) -> int:
+        """Past a comment and the line break; the rest of the line must be empty."""
+        p = skip_ws(p)
+        if text.startswith("#", p):
+            p = text.find("\n", p)
+            p = n if p < 0 else p
+        if p < n and text[p] != "\n":
+            raise _ScanError
+        return p + 1
+
+    def value(p: int) -> int:
+        """Past a value (to the line break ending it, not included)."""
+        depth = 0
+        while p < n:
+            c = text[p]
+            if text.startswith('"""', p) or text.startswith("'''", p):
+                q = text[p:p + 3]
+                p += 3
+                while True:
+                    if p >= n:
+                        raise _ScanError
+                    if q == '"""' and text[p] == "\\":
+                        p += 2
+                    elif text.startswith(q, p):
+                        p += 3
+                        while p < n and text[p] == q[0]:        # up to two more quotes
+                            p += 1
+                        break
+                    else:
+                        p += 1
+            elif c == '"':
+                p = basic_string(p)[1]
+            elif c == "'":
+                end = text.find("'", p + 1)
+                if end < 0 or "\n" in text[p:end]:
+                    raise _ScanError
+                p = end + 1
+            elif c == "#":
+                p = text.find("\n", p)
+                p = n if p < 0 else p
+            elif c in "[{":
+                depth += 1
+                p += 1
+            elif c in "]}":
+                depth -= 1
+                p += 1
+            elif c == "\n" and depth <= 0:
+                return p
+            else:
+                p += 1
+        return p
+
+    values: dict[tuple, int] = {}        # path of a key given a value -> its line
+    tables: dict[tuple, int] = {}        # path of a [table] -> the line of its header
+    arrays: dict[tuple, int] = {}        # path of an array of tables -> index of its last
+    table: tuple = ()
+
+    def resolve(parts: tuple[str, ...], is_array: bool) -> tuple:
+        out: tuple = ()
+        for i, part in enumerate(parts):
+            out += (part,)
+            if is_array and i == len(parts) - 1:
+                arrays[out] = arrays.get(out, -1) + 1
+            if out in arrays:
+                out += (arrays[out],)
+        return out
+
+    def clash(path: tuple, is_value: bool) -> tuple[tuple, int] | None:
+        """(path, line) of the path or a parent already given a value, or of the path
+        already a table when it is to get a value."""
+        for i in range(1, len(path) + 1):
+            if path[:i] in values:
+                return path[:i], values[path[:i]]
+        if is_value and path in tables:
+            return path, tables[path]
+        return None
+
+    try:
+        while pos < n:
+            pos = skip_ws(pos)
+            if pos >= n:
+                break
+            c = text[pos]
+            if c in "\n#":
+                pos = end_of_line(pos)
+                continue
+            start = pos
+            if c == "[":
+                is_array = text.startswith("[[", pos)
+                parts, pos = key(pos + (2 if is_array else 1))
+                close = "]]" if is_array else "]"
+                if not text.startswith(close, pos):
+                    raise _ScanError
+                pos = end_of_line(pos + len(close))
+                table = resolve(parts, is_array)
+                hit = clash(table, False)
+                if hit is not None:
+                    return (*hit, (line_of(start), line_of(start)), pos >= n)
+                tables.setdefault(table, line_of(start))
+                continue
+            parts, pos = key(pos)
+            if not text.startswith("=", pos):
+                raise _ScanError
+            pos = value(skip_ws(pos + 1))
+            end = pos
+            path = table + parts
+            hit = clash(path, True)
+            if hit is not None:
+                return (*hit, (line_of(start), line_of(max(start, end - 1))),
+                        text[end:].strip() == "")
+            values[path] = line_of(start)
+            pos = end + 1
+    except _ScanError:
+        return None
+    return None
 
 
 # ----------------------------------------------------------------------------- loading
@@ -420,13 +760,24 @@ def load_scenario(path: str | Path, *, fmu_dir: Path | None = None,
     try:
         raw = path.read_bytes()
     except OSError as exc:
-        raise ScenarioError([f"{path}: (file): cannot read the scenario: {exc.strerror or exc}"])
+        probs.add("(file)", f"cannot read the scenario: {exc.strerror or exc}")
+        raise ScenarioError(probs.items)
     try:
-        data = tomllib.loads(raw.decode("utf-8"))
+        text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise ScenarioError([f"{path}: (file): not UTF-8 text: {exc}"])
+        probs.add("(file)", f"not UTF-8 text: {exc}")
+        raise ScenarioError(probs.items)
+    try:
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError([f"{path}: (file): invalid TOML: {exc}"])
+        probs.add(*_toml_problem(text, str(exc)))
+        raise ScenarioError(probs.items)
+    except ValueError as exc:       # an integer of more digits than Python converts
+        m = re.search(r"[0-9][0-9_]{4300,}", text)
+        line = text.count("\n", 0, m.start()) + 1 if m else None
+        probs.add("(file)", f"invalid TOML: an integer too large to read: {_clip(str(exc))}"
+                            + (f" (at line {line})" if line else ""))
+        raise ScenarioError(probs.items)
     sha256 = hashlib.sha256(raw).hexdigest()
 
     base_origin: dict[tuple, tuple] = {}
@@ -435,8 +786,8 @@ def load_scenario(path: str | Path, *, fmu_dir: Path | None = None,
     _check_keys(data, _TOP_KEYS, (), top, probs, "the scenario")
 
     name = data.get("name", path.stem)
-    if not isinstance(name, str) or not re.match(r"^[A-Za-z0-9_.+-]+$", name):
-        probs.add("name", f"must be a string of letters, digits, '_', '-', '.', got {name!r}")
+    if not isinstance(name, str) or not _FILE_NAME_RE.fullmatch(name):
+        probs.add("name", f"must be a string of letters, digits, '_', '-', '.', got {_show(name)}")
         name = path.stem
     description = data.get("description", "")
     if not isinstance(description, str):
@@ -454,7 +805,7 @@ def load_scenario(path: str | Path, *, fmu_dir: Path | None = None,
                 probs.add("study.factors", "a study needs at least one factor with levels")
             for fname, levels in fac.items():
                 fpath = ("study", "factors", fname)
-                if not _NAME_RE.match(fname):
+                if not _NAME_RE.fullmatch(fname):
                     probs.add(_key(fpath), "a factor name must be an identifier")
                 if not isinstance(levels, dict) or not levels:
                     probs.add(_key(fpath), "must be a table of levels, each a table of settings")
@@ -462,11 +813,11 @@ def load_scenario(path: str | Path, *, fmu_dir: Path | None = None,
                 factors[fname] = {}
                 for lname, patch in levels.items():
                     lpath = fpath + (lname,)
-                    if not _LEVEL_RE.match(lname):
+                    if not _LEVEL_RE.fullmatch(lname):
                         probs.add(_key(lpath), "a level name must consist of letters, digits, "
                                                "'_', '.', '+'")
                     if _check_keys(patch, _PATCH_KEYS, lpath, top, probs,
-                                   f"level {lname!r} of factor {fname!r}"):
+                                   f"level {_show(lname)} of factor {_show(fname)}"):
                         factors[fname][lname] = patch
         elif "factors" not in study:
             probs.add("study", "a study needs [study.factors.FACTOR.LEVEL] tables")
@@ -480,6 +831,16 @@ def load_scenario(path: str | Path, *, fmu_dir: Path | None = None,
         probs.add("study.case_name", f"must be a string, got {_typename(template)}")
         template = None
     fnames = list(factors)
+    pieces = None
+    if fnames and template:
+        pieces, why = _parse_case_name(template, fnames)
+        if pieces is None:
+            probs.add("study.case_name", why)
+    n_cases = math.prod(len(factors[f]) for f in fnames)
+    if n_cases > MAX_CASES:
+        probs.add("study.factors", f"the study expands into {n_cases} cases, more than "
+                                   f"{MAX_CASES}")
+        fnames = []
     combos = list(itertools.product(*(list(factors[f]) for f in fnames))) if fnames else [()]
     seen_names: dict[str, dict] = {}
     for combo in combos:
@@ -490,21 +851,15 @@ def load_scenario(path: str | Path, *, fmu_dir: Path | None = None,
             merged = _merge(merged, factors[f][lv], (), ("study", "factors", f, lv), origin)
         if not fnames:
             cname = name
-        elif template:
-            try:
-                cname = template.format(**levels)
-            except (KeyError, IndexError, ValueError) as exc:
-                probs.add("study.case_name", f"cannot fill the template {template!r}: "
-                                             f"unknown field {exc} (factors: {', '.join(fnames)})")
-                template = None
-                cname = "-".join(combo)
+        elif pieces is not None:
+            cname = "".join(lit + (levels[f] if f is not None else "") for lit, f in pieces)
         else:
             cname = "-".join(combo)
-        if not re.match(r"^[A-Za-z0-9_.+-]+$", cname):
-            probs.add("study.case_name", f"case name {cname!r} is not a valid file name")
+        if not _FILE_NAME_RE.fullmatch(cname):
+            probs.add("study.case_name", f"case name {_show(cname)} is not a valid file name")
         if cname in seen_names:
-            probs.add("study.case_name", f"two cases are both named {cname!r} "
-                                         f"({seen_names[cname]} and {levels})")
+            probs.add("study.case_name", f"two cases are both named {_show(cname)} "
+                                         f"({_show(seen_names[cname])} and {_show(levels)})")
         seen_names[cname] = levels
         docs.append((cname, levels, _Doc(merged, origin)))
 
@@ -533,14 +888,20 @@ def load_scenario(path: str | Path, *, fmu_dir: Path | None = None,
         k = str(p)
         if k not in infos:
             infos[k] = None
-            if not p.is_file():
+            try:
+                exists = p.is_file()
+            except OSError as exc:             # a name too long for the file system, ...
+                probs.add(where, f"cannot use the FMU path {_show(ref)}: "
+                                 f"{exc.strerror or _clip(str(exc))}")
+                return None
+            if not exists:
                 hint = " (run `eha build`)" if kind == "project" else ""
-                probs.add(where, f"FMU file {p} does not exist{hint}")
+                probs.add(where, f"FMU file {_show(str(p))} does not exist{hint}")
             else:
                 try:
                     infos[k] = read_fmu_info(p)
                 except Exception as exc:
-                    probs.add(where, f"cannot read the FMU {p}: {exc}")
+                    probs.add(where, f"cannot read the FMU {_show(str(p))}: {_clip(str(exc))}")
         return infos[k]
 
     cases: list[Case] = []
@@ -556,7 +917,8 @@ def load_scenario(path: str | Path, *, fmu_dir: Path | None = None,
         factor_levels = {f: list(ls) for f, ls in factors.items()}
         compare = _check_compare(study.get("compare"), factor_levels, top, probs)
         published = _check_published(study.get("published"), factor_levels, compare, top, probs)
-        figures = _check_figures(study.get("figures"), cases, seen_names, top, probs)
+        if n_cases <= MAX_CASES:                      # else the cases were not expanded
+            figures = _check_figures(study.get("figures"), cases, seen_names, top, probs)
     else:
         factor_levels = {}
 
@@ -585,8 +947,8 @@ def _check_structure(doc: _Doc, file: Path, probs: _Problems, known_models: list
                 probs.add(doc.where(("experiment",)) + "." + k, "missing")
                 continue
             v = exp[k]
-            if not _is_number(v) or not math.isfinite(v):
-                probs.add(doc.where(("experiment", k)), f"must be a finite number, got {v!r}")
+            if not _finite_number(v):
+                probs.add(doc.where(("experiment", k)), f"must be a finite number, got {_show(v)}")
                 continue
             vals[k] = float(v)
         ok = len(vals) == 4
@@ -627,7 +989,7 @@ def _check_structure(doc: _Doc, file: Path, probs: _Problems, known_models: list
         alg = mst.get("algorithm", DEFAULTS["algorithm"])
         if alg not in ALGORITHMS:
             probs.add(doc.where(("master", "algorithm")),
-                      f"must be one of {', '.join(ALGORITHMS)}, got {alg!r}")
+                      f"must be one of {', '.join(ALGORITHMS)}, got {_show(alg)}")
         else:
             st["algorithm"] = alg
         if "order" in mst:
@@ -647,10 +1009,10 @@ def _check_structure(doc: _Doc, file: Path, probs: _Problems, known_models: list
                      doc, probs, "[components]"):
         for cname, c in comps.items():
             cpath = ("components", cname)
-            if not _NAME_RE.match(cname):
+            if not _NAME_RE.fullmatch(cname):
                 probs.add(doc.where(cpath), "a component name must be an identifier "
                                             "(letters, digits, '_')")
-            if not _check_keys(c, _COMPONENT_KEYS, cpath, doc, probs, f"component {cname!r}"):
+            if not _check_keys(c, _COMPONENT_KEYS, cpath, doc, probs, f"component {_show(cname)}"):
                 continue
             st["components"][cname] = c
             ref = c.get("fmu")
@@ -658,12 +1020,12 @@ def _check_structure(doc: _Doc, file: Path, probs: _Problems, known_models: list
                 probs.add(doc.where(cpath) + ".fmu", "missing: name a project FMU "
                           f"({', '.join(known_models) or 'see eha build'}) or a .fmu file")
             elif not isinstance(ref, str) or not ref:
-                probs.add(doc.where(cpath + ("fmu",)), f"must be a string, got {ref!r}")
+                probs.add(doc.where(cpath + ("fmu",)), f"must be a string, got {_show(ref)}")
             elif ref.lower().endswith(".fmu") or "/" in ref or "\\" in ref:
                 st["fmu_refs"][cname] = ("file", ref)
             elif known_models and ref not in known_models:
                 probs.add(doc.where(cpath + ("fmu",)),
-                          f"unknown project FMU {ref!r} (known: {', '.join(known_models)}); "
+                          f"unknown project FMU {_show(ref)} (known: {', '.join(known_models)}); "
                           "give a path ending in .fmu for another FMU")
             else:
                 st["fmu_refs"][cname] = ("project", ref)
@@ -679,22 +1041,22 @@ def _check_structure(doc: _Doc, file: Path, probs: _Problems, known_models: list
             every = c.get("every", 1)
             if isinstance(every, bool) or not isinstance(every, int) or every < 1:
                 probs.add(doc.where(cpath + ("every",)),
-                          f"must be a positive integer, got {every!r}")
+                          f"must be a positive integer, got {_show(every)}")
             elif st["experiment"] is not None and st["experiment"].n_steps % every:
                 probs.add(doc.where(cpath + ("every",)),
                           f"the run's {st['experiment'].n_steps} steps are not a multiple of "
-                          f"every = {every}")
+                          f"every = {_show(every)}")
     if st["order"] is not None and st["components"]:
         order = st["order"]
         for o in order:
             if o not in st["components"]:
-                probs.add(doc.where(("master", "order")), f"unknown component {o!r} "
-                          f"(components: {', '.join(st['components'])})")
+                probs.add(doc.where(("master", "order")), f"unknown component {_show(o)} "
+                          f"(components: {_names(st['components'])})")
         for c in st["components"]:
             if order.count(c) != 1:
                 probs.add(doc.where(("master", "order")),
-                          f"component {c!r} must appear exactly once, appears {order.count(c)} "
-                          "times")
+                          f"component {_show(c)} must appear exactly once, appears "
+                          f"{order.count(c)} times")
 
     # connections
     conns = d.get("connections", [])
@@ -706,7 +1068,8 @@ def _check_structure(doc: _Doc, file: Path, probs: _Problems, known_models: list
             m = _CONN_RE.match(s) if isinstance(s, str) else None
             if m is None:
                 probs.add(doc.where(("connections",)) + f"[{i}]",
-                          f"must read \"component.variable -> component.variable\", got {s!r}")
+                          'must read "component.variable -> component.variable", '
+                          f"got {_show(s)}")
                 continue
             st["connections"].append((i, Connection(*m.groups())))
 
@@ -719,12 +1082,12 @@ def _check_structure(doc: _Doc, file: Path, probs: _Problems, known_models: list
         kind = met.get("kind")
         if kind not in METRIC_KINDS:
             probs.add(doc.where(("metrics", "kind")) if "kind" in met else "metrics.kind",
-                      f"must be one of {', '.join(METRIC_KINDS)}, got {kind!r}")
+                      f"must be one of {', '.join(METRIC_KINDS)}, got {_show(kind)}")
             ok = False
         for k in ("reference", "output"):
             if not isinstance(met.get(k), str) or "." not in met.get(k, ""):
                 probs.add(doc.where(("metrics", k)) if k in met else f"metrics.{k}",
-                          f"must be \"component.variable\", got {met.get(k)!r}")
+                          f"must be \"component.variable\", got {_show(met.get(k))}")
                 ok = False
         press = met.get("pressures", [])
         if not isinstance(press, list) or not all(isinstance(p, str) and "." in p for p in press):
@@ -737,9 +1100,9 @@ def _check_structure(doc: _Doc, file: Path, probs: _Problems, known_models: list
             ok = ok and w is not None
             window = w
         step_time = met.get("step_time")
-        if step_time is not None and (not _is_number(step_time) or not math.isfinite(step_time)):
+        if step_time is not None and not _finite_number(step_time):
             probs.add(doc.where(("metrics", "step_time")),
-                      f"must be a finite number, got {step_time!r}")
+                      f"must be a finite number, got {_show(step_time)}")
             ok = False
         if ok:
             st["metrics"] = MetricsSpec(kind, met["reference"], met["output"], window,
@@ -750,15 +1113,15 @@ def _check_structure(doc: _Doc, file: Path, probs: _Problems, known_models: list
 
 def _check_window(window: Any, exp: Experiment | None, where: str, probs: _Problems):
     if (not isinstance(window, list) or len(window) != 2
-            or not all(_is_number(w) and math.isfinite(w) for w in window)):
-        probs.add(where, f"must be [t0, t1] with two finite numbers, got {window!r}")
+            or not all(_finite_number(w) for w in window)):
+        probs.add(where, f"must be [t0, t1] with two finite numbers, got {_show(window)}")
         return None
     t0, t1 = float(window[0]), float(window[1])
     if not t1 > t0:
-        probs.add(where, f"t1 must be greater than t0, got {window!r}")
+        probs.add(where, f"t1 must be greater than t0, got {_show(window)}")
         return None
     if exp is not None and (t0 < exp.start or t1 > exp.stop + 1e-9 * abs(exp.stop)):
-        probs.add(where, f"{window!r} lies outside the run [{exp.start!r}, {exp.stop!r}]")
+        probs.add(where, f"{_show(window)} lies outside the run [{exp.start!r}, {exp.stop!r}]")
         return None
     return (t0, t1)
 
@@ -775,14 +1138,18 @@ _TYPE_OK = {
 def _check_value(var: Variable, value: Any, where: str, probs: _Problems) -> bool:
     check = _TYPE_OK.get(var.type)
     if check is None:
-        probs.add(where, f"variable {var.name!r} has type {var.type}, which cannot be set")
+        probs.add(where, f"variable {_show(var.name)} has type {var.type}, which cannot be set")
         return False
     if not check(value):
-        probs.add(where, f"type mismatch: {var.name!r} is {var.type}, got {_typename(value)} "
-                         f"({value!r})")
+        probs.add(where, f"type mismatch: {_show(var.name)} is {var.type}, got {_typename(value)} "
+                         f"({_show(value)})")
         return False
-    if var.type == "Real" and not math.isfinite(value):
-        probs.add(where, f"must be finite, got {value!r}")
+    if var.type == "Real" and not _finite_number(value):
+        probs.add(where, f"must be a finite number, got {_show(value)}")
+        return False
+    if var.type in ("Integer", "Enumeration") and not INT_RANGE[0] <= value <= INT_RANGE[1]:
+        probs.add(where, f"must be a 32-bit integer (from {INT_RANGE[0]} to {INT_RANGE[1]}), "
+                         f"got {_show(value)}")
         return False
     return True
 
@@ -800,14 +1167,15 @@ def _check_case(cname: str, levels: dict, doc: _Doc, st: dict, probs: _Problems,
 
     def var_of(comp: str, var: str, where: str) -> Variable | None:
         if comp not in comps:
-            probs.add(where, f"unknown component {comp!r} (components: {', '.join(comps)})")
+            probs.add(where, f"unknown component {_show(comp)} (components: {_names(comps)})")
             return None
         info = infos.get(comp)
         if info is None:
             return None
         v = info.variables.get(var)
         if v is None:
-            probs.add(where, f"component {comp!r} ({info.model_name}) has no variable {var!r}")
+            probs.add(where, f"component {_show(comp)} ({_name(info.model_name)}) has no "
+                             f"variable {_show(var)}")
         return v
 
     # parameters and input values
@@ -827,19 +1195,19 @@ def _check_case(cname: str, levels: dict, doc: _Doc, st: dict, probs: _Problems,
                 v = info.variables.get(pname)
                 if v is None:
                     names = [x.name for x in info.variables.values() if x.causality in want]
-                    probs.add(where, f"{info.model_name} has no {want[0]} {pname!r} "
-                                     f"({want[0]}s: {', '.join(names) or 'none'})")
+                    probs.add(where, f"{_name(info.model_name)} has no {want[0]} {_show(pname)} "
+                                     f"({want[0]}s: {_names(names) or 'none'})")
                     ok = False
                     continue
                 if v.causality not in want:
                     hint = {"input": "an input: set it under inputs or connect it",
                             "parameter": "a parameter: set it under parameters"}.get(
                         v.causality, f"{v.causality}, which cannot be set")
-                    probs.add(where, f"causality mismatch: {pname!r} is {hint}")
+                    probs.add(where, f"causality mismatch: {_show(pname)} is {hint}")
                     ok = False
                     continue
                 if v.variability == "constant":
-                    probs.add(where, f"{pname!r} is a constant and cannot be set")
+                    probs.add(where, f"{_show(pname)} is a constant and cannot be set")
                     ok = False
                     continue
                 if not _check_value(v, value, where, probs):
@@ -859,28 +1227,28 @@ def _check_case(cname: str, levels: dict, doc: _Doc, st: dict, probs: _Problems,
             continue
         bad = False
         if sv.causality != "output":
-            probs.add(where, f"causality mismatch: the source {conn.src}.{conn.src_var} is "
+            probs.add(where, f"causality mismatch: the source {_ref(conn.src, conn.src_var)} is "
                              f"{sv.causality}, not an output")
             bad = True
         if dv.causality != "input":
-            probs.add(where, f"causality mismatch: the target {conn.dst}.{conn.dst_var} is "
+            probs.add(where, f"causality mismatch: the target {_ref(conn.dst, conn.dst_var)} is "
                              f"{dv.causality}, not an input")
             bad = True
         if sv.type != dv.type:
-            probs.add(where, f"type mismatch: {conn.src}.{conn.src_var} is {sv.type}, "
-                             f"{conn.dst}.{conn.dst_var} is {dv.type}")
+            probs.add(where, f"type mismatch: {_ref(conn.src, conn.src_var)} is {sv.type}, "
+                             f"{_ref(conn.dst, conn.dst_var)} is {dv.type}")
             bad = True
         elif sv.type != "Real":
-            probs.add(where, f"only Real connections are supported, {sv.name!r} is {sv.type}")
+            probs.add(where, f"only Real connections are supported, {_show(sv.name)} is {sv.type}")
             bad = True
         target = (conn.dst, conn.dst_var)
         if target in driven:
-            probs.add(where, f"input {conn.dst}.{conn.dst_var} is driven twice "
+            probs.add(where, f"input {_ref(conn.dst, conn.dst_var)} is driven twice "
                              f"(also by {driven[target]})")
             bad = True
         elif conn.dst_var in inputs_out.get(conn.dst, {}):
-            probs.add(where, f"input {conn.dst}.{conn.dst_var} is driven twice: connected here "
-                             f"and given a value at "
+            probs.add(where, f"input {_ref(conn.dst, conn.dst_var)} is driven twice: connected "
+                             f"here and given a value at "
                              f"{doc.where(('components', conn.dst, 'inputs', conn.dst_var))}")
             bad = True
         driven.setdefault(target, where)
@@ -894,8 +1262,8 @@ def _check_case(cname: str, levels: dict, doc: _Doc, st: dict, probs: _Problems,
         for v in info.of_causality("input"):
             if (c, v.name) not in driven and v.name not in inputs_out[c]:
                 probs.add(doc.where(("components", c)),
-                          f"input {c}.{v.name} is not connected and has no value: connect it "
-                          f"or set components.{c}.inputs.{v.name}")
+                          f"input {_ref(c, v.name)} is not connected and has no value: connect "
+                          f"it or set {_key(('components', c, 'inputs', v.name))}")
                 ok = False
 
     # record lists
@@ -913,10 +1281,12 @@ def _check_case(cname: str, levels: dict, doc: _Doc, st: dict, probs: _Problems,
                 where = doc.where(("components", c, "record")) + f"[{j}]"
                 v = info.variables.get(r) if isinstance(r, str) else None
                 if v is None:
-                    probs.add(where, f"component {c!r} ({info.model_name}) has no variable {r!r}")
+                    probs.add(where, f"component {_show(c)} ({_name(info.model_name)}) has no "
+                                     f"variable {_show(r)}")
                     ok = False
                 elif v.type != "Real":
-                    probs.add(where, f"only Real variables can be recorded, {r!r} is {v.type}")
+                    probs.add(where, f"only Real variables can be recorded, {_show(r)} is "
+                                     f"{v.type}")
                     ok = False
                 elif r not in records[c]:
                     records[c].append(r)
@@ -931,7 +1301,7 @@ def _check_case(cname: str, levels: dict, doc: _Doc, st: dict, probs: _Problems,
             if v is None:
                 ok = False
             elif v.type != "Real":
-                probs.add(doc.where(("metrics", key)), f"{ref!r} is {v.type}, not Real")
+                probs.add(doc.where(("metrics", key)), f"{_show(ref)} is {v.type}, not Real")
                 ok = False
             elif var not in records[comp]:
                 records[comp].append(var)
@@ -970,14 +1340,18 @@ def _check_compare(cmp: Any, factors: dict[str, list[str]], doc: _Doc,
         return None
     ok = True
     factor = cmp.get("factor")
-    if factor not in factors:
+    if not isinstance(factor, str):
+        probs.add(_key(path + ("factor",)), f"must be a factor name ({_names(factors)}), "
+                                            f"got {_typename(factor)}")
+        factor, ok = None, False
+    elif factor not in factors:
         probs.add(_key(path + ("factor",)), f"must name a factor of the study "
-                                            f"({', '.join(factors)}), got {factor!r}")
+                                            f"({_names(factors)}), got {_show(factor)}")
         ok = False
     metric = cmp.get("metric", "max_abs_error_m")
     if metric not in METRIC_NAMES:
         probs.add(_key(path + ("metric",)),
-                  f"must be one of {', '.join(METRIC_NAMES)}, got {metric!r}")
+                  f"must be one of {', '.join(METRIC_NAMES)}, got {_show(metric)}")
         ok = False
     where = cmp.get("where", {})
     if not isinstance(where, dict):
@@ -986,17 +1360,17 @@ def _check_compare(cmp: Any, factors: dict[str, list[str]], doc: _Doc,
     for f, lv in where.items():
         if f not in factors or f == factor:
             probs.add(_key(path + ("where", f)), f"must name another factor of the study, "
-                                                 f"got {f!r}")
+                                                 f"got {_show(f)}")
             ok = False
         elif lv not in factors[f]:
-            probs.add(_key(path + ("where", f)), f"factor {f!r} has no level {lv!r} "
-                                                 f"(levels: {', '.join(factors[f])})")
+            probs.add(_key(path + ("where", f)), f"factor {_show(f)} has no level {_show(lv)} "
+                                                 f"(levels: {_names(factors[f])})")
             ok = False
     if ok:
         free = [f for f in factors if f != factor and f not in where]
         if free:
             probs.add(_key(path + ("where",)), f"must fix every other factor; missing: "
-                                               f"{', '.join(free)}")
+                                               f"{_names(free)}")
             ok = False
     pairs = []
     raw = cmp.get("pairs", [])
@@ -1006,12 +1380,12 @@ def _check_compare(cmp: Any, factors: dict[str, list[str]], doc: _Doc,
     for i, s in enumerate(raw):
         pair = _parse_pair(s)
         if pair is None:
-            probs.add(_key(path + ("pairs",)) + f"[{i}]", f'must read "A-B", got {s!r}')
+            probs.add(_key(path + ("pairs",)) + f"[{i}]", f'must read "A-B", got {_show(s)}')
             ok = False
         elif factor in factors and not all(p in factors[factor] for p in pair):
             probs.add(_key(path + ("pairs",)) + f"[{i}]",
-                      f"{s!r} names a level that factor {factor!r} does not have "
-                      f"(levels: {', '.join(factors[factor])})")
+                      f"{_show(s)} names a level that factor {_show(factor)} does not have "
+                      f"(levels: {_names(factors[factor])})")
             ok = False
         else:
             pairs.append(pair)
@@ -1033,7 +1407,7 @@ def _check_published(pub: Any, factors: dict[str, list[str]], cmp: Compare | Non
     metric = pub.get("metric", "max_abs_error_m")
     if metric not in METRIC_NAMES:
         probs.add(_key(path + ("metric",)),
-                  f"must be one of {', '.join(METRIC_NAMES)}, got {metric!r}")
+                  f"must be one of {', '.join(METRIC_NAMES)}, got {_show(metric)}")
         ok = False
     out = {}
     for tbl in ("values", "eta_pct"):
@@ -1044,15 +1418,15 @@ def _check_published(pub: Any, factors: dict[str, list[str]], cmp: Compare | Non
             continue
         out[tbl] = {}
         for k, v in t.items():
-            if not _is_number(v):
-                probs.add(_key(path + (tbl, k)), f"must be a number, got {v!r}")
+            if not _finite_number(v):
+                probs.add(_key(path + (tbl, k)), f"must be a finite number, got {_show(v)}")
                 ok = False
             elif tbl == "eta_pct" and _parse_pair(k) is None:
                 probs.add(_key(path + (tbl, k)), 'keys must read "A-B"')
                 ok = False
             elif tbl == "values" and cmp is not None and k not in factors.get(cmp.factor, []):
                 probs.add(_key(path + (tbl, k)),
-                          f"{k!r} is not a level of factor {cmp.factor!r}")
+                          f"{_show(k)} is not a level of factor {_show(cmp.factor)}")
                 ok = False
             else:
                 out[tbl][k] = float(v)
@@ -1076,26 +1450,31 @@ def _check_figures(figs: Any, cases: list[Case], case_names: dict, doc: _Doc,
             continue
         ok = True
         file = f.get("file")
-        if not isinstance(file, str) or not re.match(r"^[A-Za-z0-9_.+-]+\.png$", file):
-            probs.add(_key(path + ("file",)), f"must be a file name ending in .png, got {file!r}")
+        if not isinstance(file, str) or not _PNG_RE.fullmatch(file):
+            probs.add(_key(path + ("file",)),
+                      f"must be a file name ending in .png, got {_show(file)}")
             ok = False
         kind = f.get("kind")
         if kind not in FIGURE_KINDS:
             probs.add(_key(path + ("kind",)),
-                      f"must be one of {', '.join(FIGURE_KINDS)}, got {kind!r}")
+                      f"must be one of {', '.join(FIGURE_KINDS)}, got {_show(kind)}")
             ok = False
         fcases = f.get("cases")
         if not isinstance(fcases, list) or not fcases:
             probs.add(_key(path + ("cases",)), "must be a non-empty array of case names")
             fcases, ok = [], False
         for j, c in enumerate(fcases):
-            if c not in case_names:
+            if not isinstance(c, str):
                 probs.add(_key(path + ("cases",)) + f"[{j}]",
-                          f"unknown case {c!r} (cases: {', '.join(case_names)})")
+                          f"must be a case name, got {_typename(c)}")
+                ok = False
+            elif c not in case_names:
+                probs.add(_key(path + ("cases",)) + f"[{j}]",
+                          f"unknown case {_show(c)} (cases: {_names(case_names)})")
                 ok = False
             elif c in by_name and kind in ("response", "error") and by_name[c].metrics is None:
                 probs.add(_key(path + ("cases",)) + f"[{j}]",
-                          f"case {c!r} has no [metrics] reference and output to plot")
+                          f"case {_show(c)} has no [metrics] reference and output to plot")
                 ok = False
         variables = f.get("variables", [])
         if not isinstance(variables, list) or not all(isinstance(v, str) for v in variables):
@@ -1104,11 +1483,13 @@ def _check_figures(figs: Any, cases: list[Case], case_names: dict, doc: _Doc,
         if kind == "gains" and not variables:
             probs.add(_key(path + ("variables",)), "a gains figure needs variables to plot")
             ok = False
+        named = [c for c in fcases if isinstance(c, str)]
         for j, v in enumerate(variables):
-            recorded = [c for c in fcases if c in by_name and v in by_name[c].record_columns]
-            if fcases and not recorded and all(c in by_name for c in fcases):
+            recorded = [c for c in named if c in by_name and v in by_name[c].record_columns]
+            if fcases and not recorded and all(c in by_name for c in named) \
+                    and len(named) == len(fcases):
                 probs.add(_key(path + ("variables",)) + f"[{j}]",
-                          f"{v!r} is not recorded in any of the figure's cases")
+                          f"{_show(v)} is not recorded in any of the figure's cases")
                 ok = False
         title = f.get("title", "")
         if not isinstance(title, str):
@@ -1123,5 +1504,5 @@ def _check_figures(figs: Any, cases: list[Case], case_names: dict, doc: _Doc,
     names = [f.file for f in out]
     for n in set(names):
         if names.count(n) > 1:
-            probs.add("study.figures", f"two figures write {n!r}")
+            probs.add("study.figures", f"two figures write {_show(n)}")
     return tuple(out)

@@ -26,14 +26,14 @@ components and vice versa, metrics/every for the experiment, ...). Text-level mu
 (duplicated, deleted, swapped and foreign lines: duplicate keys and tables) check the same,
 an invalid TOML file being reported as ``FILE: (file): invalid TOML ... (at line L...)``.
 
-``test_mutated_scenarios_are_accepted_or_refused_cleanly`` draws values inside the
-ranges where the loader is sound today (1200 examples, must pass). The strict xfail
-``test_mutated_scenarios_with_extreme_values_...`` draws from the whole range (integers
-beyond 64 bits, floats to 1e308 and subnormals, control characters and very long
-strings, case-name templates with format specs, arrays and tables where names are
-expected); each defect it hits has its own strict-xfail test below. Run this module as a
-script (``python tests/test_robust_scenarios.py N``) for a survey that counts, per
-kind of mutation, the files tried, accepted, refused cleanly and mishandled.
+``test_mutated_scenarios_are_accepted_or_refused_cleanly`` draws values inside ordinary
+ranges (1200 examples). ``test_mutated_scenarios_with_extreme_values_...`` draws from the
+whole range (integers beyond 64 bits, floats to 1e308 and subnormals, control characters
+and very long strings, case-name templates with format specs, arrays and tables where names
+are expected; 400 examples); each defect it found (D1-D7, all fixed) has its own test
+below. Run this module as a script (``python tests/test_robust_scenarios.py N``) for a
+survey that counts, per kind of mutation, the files tried, accepted, refused cleanly and
+mishandled.
 """
 from __future__ import annotations
 
@@ -208,15 +208,6 @@ def _parent(doc, path):
     return _get(doc, path[:-1]), path[-1]
 
 
-# known defects, excluded from the "sound range" draws (see the strict xfails below)
-_UNHASHABLE_SITES = (("study", "compare", "factor"), ("study", "figures", None, "cases", None))
-
-
-def _unhashable_site(path) -> bool:
-    return any(len(path) == len(s) and all(a is None or a == b for a, b in zip(s, path))
-               for s in _UNHASHABLE_SITES)
-
-
 def values(full: bool, depth: int = 0):
     if full:
         ints = st.one_of(st.integers(-10**6, 10**6), st.integers(-10**400, 10**400),
@@ -295,10 +286,7 @@ def mutation(draw, doc: dict, full: bool):
     if kind == "retype":
         path = draw(st.sampled_from(nodes))
         parent, k = _parent(doc, path)
-        v = draw(values(full))
-        if not full and _unhashable_site(path) and isinstance(v, (list, dict)):
-            v = "x"
-        parent[k] = v
+        parent[k] = draw(values(full))
         return kind, [path]
     if kind == "rename":
         dict_paths = [p for p in nodes if isinstance(p[-1], str)]
@@ -560,8 +548,8 @@ def _count(category: str, outcome: str) -> None:
 
 MANY = settings(max_examples=1200, deadline=None, derandomize=True, database=None,
                 suppress_health_check=list(HealthCheck))
-# known defects: run the explicit examples and generate, without shrinking
-KNOWN = settings(MANY, max_examples=400, phases=[Phase.explicit, Phase.generate])
+# the whole value range: fewer examples (each file is bigger and slower to check)
+FULL = settings(MANY, max_examples=400)
 
 
 @pytest.mark.parametrize("base", sorted(BASES))
@@ -586,17 +574,14 @@ def test_mutated_scenarios_are_accepted_or_refused_cleanly(dirs, case):
         _count(k, outcome)
 
 
-DEFECTS_FULL = (
-    "DEFECT: see the D1-D6 tests below; from the whole value range the loader raises "
-    "OverflowError, OSError and TypeError tracebacks and prints problems over several lines")
-
-
-@pytest.mark.xfail(strict=True, reason=DEFECTS_FULL)
-@KNOWN
+@FULL
 @given(case=mutated(full=True))
 @example(case=("tiny", copy.deepcopy(TINY) | {"experiment": {"stop": 10**400, "step": 0.01}}, [],
           [("experiment", "stop")]))
 def test_mutated_scenarios_with_extreme_values_are_accepted_or_refused_cleanly(dirs, case):
+    """The whole value range. Was a strict xfail: the loader raised OverflowError, OSError
+    and TypeError tracebacks and printed problems over several lines (defects D1-D6 below,
+    fixed)."""
     d, fmu_dir = dirs
     base, doc, kinds, touched = case
     check_file(d / "mutated_full.toml", to_toml(doc), fmu_dir, touched)
@@ -692,23 +677,14 @@ def _with(base: dict, path: tuple, value) -> dict:
     return doc
 
 
-D1 = ("DEFECT D1: an integer beyond the float range (TOML integers are unbounded in tomllib) "
-      "raises OverflowError 'int too large to convert to float' with a traceback, where a "
-      "float or number is expected: experiment times, Real parameter and input values, "
-      "metrics window and step_time, published values, figure windows (scenarios/loader.py: "
-      "math.isfinite(v) / float(v) in _check_structure, _check_value, _check_window, "
-      "_check_published). Fix: one helper `_finite_number(v)` that returns False for bools "
-      "and non-numbers and `try: return math.isfinite(float(v)) except OverflowError: return "
-      "False`, used everywhere a finite number is required (message: 'must be a finite "
-      "number, got 1000…')")
-
-
-@pytest.mark.xfail(strict=True, reason=D1)
 @pytest.mark.parametrize("path", [
     ("experiment", "stop"), ("experiment", "step"), ("components", "src", "parameters", "A"),
     ("components", "g", "inputs", "w"), ("metrics", "step_time")],
     ids=lambda p: ".".join(p))
 def test_d1_a_huge_integer_is_refused_naming_the_key(dirs, path):
+    """Was defect D1: an integer beyond the float range (TOML integers are unbounded)
+    raised OverflowError where a finite number is expected (times, Real values, metrics,
+    published values, figure windows); fixed: loader._finite_number everywhere."""
     _refused_cleanly(dirs, _with(TINY, path, 10**400), _key(path))
 
 
@@ -730,48 +706,31 @@ def test_d2_a_step_count_that_overflows_is_refused(dirs, times):
     _refused_cleanly(dirs, doc, "experiment.step")
 
 
-D3 = ("DEFECT D3: an FMU path longer than the file system allows raises OSError [Errno 36] "
-      "'File name too long' with a traceback (scenarios/loader.py, load_scenario.fmu_info: "
-      "p.is_file() outside the try). Fix: `try: exists = p.is_file() except OSError as exc: "
-      "probs.add(where, f'cannot use the FMU path {ref!r}: {exc.strerror}')`")
-
-
-@pytest.mark.xfail(strict=True, reason=D3)
 def test_d3_an_fmu_path_too_long_for_the_file_system_is_refused(dirs):
+    """Was defect D3: an FMU path too long for the file system raised OSError [Errno 36]
+    from p.is_file() in load_scenario's fmu_info; fixed: 'cannot use the FMU path ...'."""
     _refused_cleanly(dirs, _with(TINY, ("components", "src", "fmu"), "x" * 5000 + ".fmu"),
                      "components.src.fmu")
 
 
-D4 = ("DEFECT D4: an array or table where the study expects a name raises TypeError "
-      "'unhashable type' with a traceback: study.compare.factor (`factor not in factors`, "
-      "_check_compare) and study.figures[i].cases[j] (`c not in case_names`, "
-      "_check_figures) in scenarios/loader.py. Fix: check isinstance(..., str) first and "
-      "report 'must be a factor name' / 'must be a case name'")
-
-
-@pytest.mark.xfail(strict=True, reason=D4)
 @pytest.mark.parametrize("path, key", [
     (("study", "compare", "factor"), "study.compare.factor"),
     (("study", "figures", 0, "cases", 0), "study.figures[0].cases[0]")],
     ids=["compare-factor", "figure-case"])
 def test_d4_an_array_where_a_name_is_expected_is_refused(dirs, path, key):
+    """Was defect D4: an array where the study expects a name (study.compare.factor,
+    study.figures[i].cases[j]) raised TypeError 'unhashable type'; fixed: 'must be a
+    factor name' / 'must be a case name'."""
     doc = copy.deepcopy(STUDY)
     parent = _get(doc, path[:-1])
     parent[path[-1]] = ["gain"]
     _refused_cleanly(dirs, doc, key)
 
 
-D5 = ("DEFECT D5: study.case_name is filled with str.format, so a format spec builds any "
-      "string the file asks for: case_name = \"{signal:>2000000000}\" took 80 s and 7.8 GB "
-      "of memory and printed a 2 GB message (scenarios/loader.py, load_scenario: "
-      "template.format(**levels)). Fix: parse the template with string.Formatter().parse and "
-      "accept only bare fields that are factor names (no conversion, no format spec, no "
-      "attribute or index), e.g. 'study.case_name: only {factor} fields are allowed, got "
-      "'{signal:>2000000000}''; and shorten values quoted in messages (reprlib)")
-
-
-@pytest.mark.xfail(strict=True, reason=D5)
 def test_d5_a_case_name_template_with_a_format_spec_is_refused_quickly(dirs):
+    """Was defect D5: study.case_name was filled with str.format, so "{signal:>2000000000}"
+    took 80 s and 7.8 GB; fixed: only bare {factor} fields (loader._parse_case_name), and
+    values quoted in messages are shortened."""
     import time
 
     doc = copy.deepcopy(STUDY)
@@ -782,15 +741,6 @@ def test_d5_a_case_name_template_with_a_format_spec_is_refused_quickly(dirs):
     assert max(len(p) for p in probs) < 2000
 
 
-D6 = ("DEFECT D6: a problem is printed over several lines when a key or a value holds a line "
-      "break, so `file: key: message` is no longer one line: scenarios/loader.py _key() "
-      "quotes a non-bare key without escaping ('components.\"g<newline>x\"'), and messages "
-      "put user text in unquoted ('FMU file {p} does not exist', 'input {c}.{v.name} is not "
-      "connected', 'set components.{c}.inputs.{name}'). Fix: in _key escape like a TOML "
-      "basic string (json.dumps(p) is one), and quote user text with !r in every message")
-
-
-@pytest.mark.xfail(strict=True, reason=D6)
 @pytest.mark.parametrize("doc", [
     _with(TINY, ("components", "src", "fmu"), "a\nb.fmu"),
     {**copy.deepcopy(TINY), "components": {"src": TINY["components"]["src"],
@@ -799,6 +749,9 @@ D6 = ("DEFECT D6: a problem is printed over several lines when a key or a value 
     _with(TINY, ("components", "src", "parameters", "A\nB"), 1.0),
 ], ids=["fmu-path", "component-name", "unknown-key", "parameter-name"])
 def test_d6_every_problem_stays_on_one_line(dirs, doc):
+    """Was defect D6: a line break in a key or a value split a problem over several lines
+    (_key quoted without escaping, user text put in messages unquoted); fixed: _key
+    escapes like a TOML basic string, user text is quoted in every message."""
     d, fmu_dir = dirs
     path = d / "oneline.toml"
     path.write_text(to_toml(doc))
@@ -806,18 +759,11 @@ def test_d6_every_problem_stays_on_one_line(dirs, doc):
     problems_of(path, code, err)
 
 
-D7 = ("DEFECT D7: a key given twice is reported as '(file): invalid TOML: Cannot overwrite a "
-      "value (at line 8, column 11)': the line, not the key, and when the second one is the "
-      "file's last line, '(at end of document)': neither (tomllib's message passed on by "
-      "scenarios/loader.py, load_scenario). Fix: on TOMLDecodeError find the repeated key "
-      "(a cheap scan: track [table] headers and 'key =' lines, report the first key seen "
-      "twice in one table, e.g. 'experiment.stop: given twice (lines 7 and 8)'), else add "
-      "the line of the file the message points at")
-
-
-@pytest.mark.xfail(strict=True, reason=D7)
 @pytest.mark.parametrize("where", ["middle", "end"])
 def test_d7_a_key_given_twice_is_named(dirs, where):
+    """Was defect D7: a key given twice was reported as tomllib's 'Cannot overwrite a value
+    (at line 8, column 11)' or '(at end of document)', naming neither the key nor its
+    lines; fixed: 'experiment.stop: given twice (lines 7 and 8)' (loader._key_given_twice)."""
     text = (TINY_TEXT.replace("stop = 0.1\n", "stop = 0.1\nstop = 0.2\n") if where == "middle"
             else TINY_TEXT + 'window = [0.0, 0.05]')
     d, fmu_dir = dirs
@@ -826,6 +772,59 @@ def test_d7_a_key_given_twice_is_named(dirs, where):
     code, err, _ = run_check(path, fmu_dir)
     probs = problems_of(path, code, err)
     assert any(("stop" if where == "middle" else "window") in p for p in probs), probs
+
+
+def _study_with_level(name: str) -> dict:
+    doc = copy.deepcopy(STUDY)
+    levels = doc["study"]["factors"]["gain"]
+    levels[name] = levels.pop("low")
+    return doc
+
+
+# Found while fixing D1-D7 (the mutations do not reach them): each file was accepted (and
+# ran with a wrong name or value, or ate memory) or refused with a traceback.
+
+@pytest.mark.parametrize("doc, key", [
+    (_with(TINY, ("name",), "robust\n"), "name"),
+    (_study_with_level("low\n"), _key(("study", "factors", "gain", "low\n"))),
+    ({**copy.deepcopy(STUDY), "study": {**STUDY["study"], "figures": [
+        {"file": "a.png\n", "kind": "gains", "cases": ["slow-high"], "variables": ["g.y"]}]}},
+     "study.figures[0].file"),
+], ids=["scenario-name", "level-name", "figure-file"])
+def test_a_name_ending_in_a_line_break_is_refused(dirs, doc, key):
+    """Was accepted: the name checks used re.match with "$", which also matches before a
+    final line break (a case or a figure file named with one); fixed: re.fullmatch."""
+    _refused_cleanly(dirs, doc, key)
+
+
+@pytest.mark.parametrize("path, value", [
+    (("components", "src", "parameters", "count"), 2**31),
+    (("components", "src", "parameters", "count"), 10**400),
+    (("components", "g", "inputs", "m"), -2**31 - 1)], ids=["2**31", "10**400", "-2**31-1"])
+def test_an_integer_beyond_32_bits_is_refused(dirs, path, value):
+    """Was accepted, and ctypes wraps it silently when the master sets it (2**31 becomes
+    -2**31, 10**400 becomes 0): an FMI 2 Integer is a C int."""
+    _refused_cleanly(dirs, _with(TINY, path, value), _key(path), "32-bit")
+
+
+def test_an_integer_of_more_digits_than_python_reads_is_refused(dirs):
+    """Was a ValueError traceback: tomllib refuses integers beyond 4300 digits with a
+    ValueError, not a TOMLDecodeError."""
+    text = TINY_TEXT.replace("stop = 0.1\n", "stop = 1" + "0" * 5000 + "\n")
+    _refused_cleanly(dirs, text, "(file)", "invalid TOML", "line 7")
+
+
+def test_a_study_of_too_many_cases_is_refused_quickly(dirs):
+    """Was accepted after merging and checking every case: 15 factors of 2 levels (32768
+    cases) took 4.5 s and 280 MB, 17 factors 15 s and 1.2 GB, so 20 would need some 10 GB;
+    fixed: a study expands into at most loader.MAX_CASES cases."""
+    import time
+
+    doc = copy.deepcopy(TINY) | {"study": {"factors": {
+        f"f{i}": {"a": {}, "b": {}} for i in range(15)}}}
+    t0 = time.perf_counter()
+    _refused_cleanly(dirs, doc, "study.factors", "32768 cases")
+    assert time.perf_counter() - t0 < 2.0
 
 
 def test_a_table_given_twice_is_named(dirs):
