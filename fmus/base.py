@@ -35,6 +35,7 @@ __all__ = ["CoreSlave", "VarSpec"]
 _INSTANTIATED, _INIT, _STEP, _TERMINATED, _ERROR = (
     "instantiated", "initialization", "stepping", "terminated", "error")
 _NAN = float("nan")
+_INF = float("inf")
 _isfinite = math.isfinite
 
 
@@ -98,6 +99,7 @@ class CoreSlave(Fmi2Slave):
         n_in, n_out = len(cls.INPUTS), len(cls.OUTPUTS)
         self._n_in, self._n_io = n_in, n_in + n_out
         self._in_set = frozenset(range(n_in))
+        self._in_list = list(range(n_in))
         self._real_set = frozenset(s.vr for s in self.specs if s.kind == "real")
         self._kind = {s.vr: s.kind for s in self.specs}
         self._param_vrs = [s.vr for s in self.specs if s.causality == "parameter"]
@@ -208,27 +210,21 @@ class CoreSlave(Fmi2Slave):
 
     def do_step(self, current_time, step_size):
         try:
-            if self._phase != _STEP:
-                why = self._error_text if self._phase == _ERROR else f"not allowed in state '{self._phase}'"
-                self._fail("fmi2DoStep", why, enter_error=False)
-                return False
-            if not (step_size > 0 and math.isfinite(step_size)):
-                self._fail("fmi2DoStep", f"communication step size must be positive and finite, "
-                                         f"got {step_size!r}", enter_error=False)
-                return False
-            if abs(current_time - self._time) > 1e-9 * max(1.0, abs(self._time)):
-                self._fail("fmi2DoStep", f"step starts at {current_time!r} s but the FMU is at "
-                                         f"{self._time!r} s", enter_error=False)
-                return False
+            t0 = self._time
+            if (self._phase != _STEP or not 0.0 < step_size < _INF
+                    or abs(current_time - t0) > 1e-9 * max(1.0, abs(t0))):
+                return self._refuse_step(current_time, step_size)
             v = self._vals
             n_in = self._n_in
             u = v[:n_in]  # inputs have value references 0 .. n_in-1, outputs the next ones
             total = sum(u)
-            if total - total != 0.0 and not all(map(_isfinite, u)):  # a NaN or inf somewhere
-                i = next(i for i, x in enumerate(u) if not _isfinite(x))
-                self._fail("fmi2DoStep", f"input {self.specs[i].name} is not finite ({u[i]!r})",
-                           enter_error=False)
-                return False
+            if total - total != 0.0:  # NaN or inf somewhere (or an overflowing sum)
+                bad = [i for i, x in enumerate(u) if not _isfinite(x)]
+                if bad:
+                    i = bad[0]
+                    self._fail("fmi2DoStep", f"input {self.specs[i].name} is not finite ({u[i]!r})",
+                               enter_error=False)
+                    return False
             core = self.core
             if self._fused:
                 outs = core.step_outputs(current_time, step_size, *u)
@@ -236,9 +232,12 @@ class CoreSlave(Fmi2Slave):
                 core.step(current_time, step_size, *u)
                 outs = core.outputs(*u)
             total = sum(outs)
-            if total - total != 0.0 and not all(map(_isfinite, outs)):
-                i = next(i for i, x in enumerate(outs) if not _isfinite(x))
-                raise ArithmeticError(f"output {self.specs[n_in + i].name} is not finite ({outs[i]!r})")
+            if total - total != 0.0:
+                bad = [i for i, x in enumerate(outs) if not _isfinite(x)]
+                if bad:
+                    i = bad[0]
+                    raise ArithmeticError(f"output {self.specs[n_in + i].name} is not finite "
+                                          f"({outs[i]!r})")
             v[n_in:self._n_io] = outs
             self._dirty = False
             self._time = current_time + step_size
@@ -246,6 +245,19 @@ class CoreSlave(Fmi2Slave):
         except Exception as exc:  # noqa: BLE001
             self._fail("fmi2DoStep", exc)
             return False
+
+    def _refuse_step(self, current_time, step_size) -> bool:
+        """The slow path of do_step: say why the step is refused (state, size or time)."""
+        if self._phase != _STEP:
+            why = self._error_text if self._phase == _ERROR else f"not allowed in state '{self._phase}'"
+            self._fail("fmi2DoStep", why, enter_error=False)
+        elif not (step_size > 0 and math.isfinite(step_size)):
+            self._fail("fmi2DoStep", f"communication step size must be positive and finite, "
+                                     f"got {step_size!r}", enter_error=False)
+        else:
+            self._fail("fmi2DoStep", f"step starts at {current_time!r} s but the FMU is at "
+                                     f"{self._time!r} s", enter_error=False)
+        return False
 
     def terminate(self):
         try:
@@ -262,31 +274,41 @@ class CoreSlave(Fmi2Slave):
     # ------------------------------------------------------------------ get / set
     def get_real(self, vrs):
         try:
-            if not self._real_set.issuperset(vrs):
-                bad = [vr for vr in vrs if vr not in self._real_set]
-                self._fail("fmi2GetReal", f"no Real variable with value reference(s) {bad}",
-                           enter_error=False)
-                return [_NAN] * len(vrs)
-            if self._dirty and self._phase in (_INIT, _STEP):
-                if self.core is None or self._phase == _INIT:
-                    self.core = self._make_core()
-                self._refresh_outputs()
+            if self._dirty or not self._real_set.issuperset(vrs):
+                return self._get_real_checked(vrs)
             v = self._vals
             return [v[i] for i in vrs]
         except Exception as exc:  # noqa: BLE001
             self._fail("fmi2GetReal", exc, enter_error=self._phase != _INIT)
             return [_NAN] * len(vrs)
 
+    def _get_real_checked(self, vrs):
+        """get_real's slow path: unknown references, outputs to compute first."""
+        if not self._real_set.issuperset(vrs):
+            bad = [vr for vr in vrs if vr not in self._real_set]
+            self._fail("fmi2GetReal", f"no Real variable with value reference(s) {bad}",
+                       enter_error=False)
+            return [_NAN] * len(vrs)
+        if self._dirty and self._phase in (_INIT, _STEP):
+            if self.core is None or self._phase == _INIT:
+                self.core = self._make_core()
+            self._refresh_outputs()
+        v = self._vals
+        return [v[i] for i in vrs]
+
     def set_real(self, vrs, values):
         try:
             v = self._vals
-            if self._in_set.issuperset(vrs):
+            if vrs == self._in_list:                  # all inputs, in order: the usual call
+                v[:self._n_in] = values
+            elif self._in_set.issuperset(vrs):
                 for vr, value in zip(vrs, values):
                     v[vr] = value
-                if self._feedthrough:
-                    self._dirty = True
+            else:
+                self._set_checked("fmi2SetReal", "real", vrs, values)
                 return
-            self._set_checked("fmi2SetReal", "real", vrs, values)
+            if self._feedthrough:
+                self._dirty = True
         except Exception as exc:  # noqa: BLE001
             self._fail("fmi2SetReal", exc, enter_error=False)
 
