@@ -263,6 +263,7 @@ class _Instance:
         self.fmu = FMU2Slave(guid=comp.fmu.guid, unzipDirectory=self.unzipdir,
                              modelIdentifier=comp.fmu.model_identifier, instanceName=comp.name)
         self.initialized = False
+        self.fatal = False          # after fmi2Fatal the standard allows no further call
         self.c = None
         dll = self.fmu.dll
         self.set_real = dll["fmi2SetReal"]
@@ -282,6 +283,8 @@ class _Instance:
             raise
         except Exception as exc:
             status = getattr(exc, "status", None)
+            if status == 4:
+                self.fatal = True
             raise FmiError(self.name, self.model, function, status, time,
                            self.log.last(self.name),
                            "" if status is not None else str(exc)) from None
@@ -323,6 +326,11 @@ class _Instance:
 
     def close(self) -> None:
         f = self.fmu
+        if self.fatal:
+            # FMI 2.0 (2.1.3): after fmi2Fatal no function of the FMU may be called,
+            # not even fmi2FreeInstance; the instance is left as it is
+            self.c = None
+            return
         try:
             if self.initialized:
                 f.terminate()
@@ -590,6 +598,8 @@ def run_case(case: Case, *, csv_path: Path | None = None, algorithm: str | None 
                 return
             check_finite(1, k - kbase + 2, kbase)     # did a non-finite output come first?
             state["k_fail"] = k
+            if status == 4:
+                insts[comp].fatal = True
             raise FmiError(comp, insts[comp].model, function, status, t, log.last(comp))
 
         def chk_log(k: int, comp: str, function: str) -> None:

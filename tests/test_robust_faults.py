@@ -272,3 +272,24 @@ def test_a_project_plant_that_diverges_mid_run_stops_its_case_only(diverge):
                                   healthy[:N_KEPT, :cols.index("load.yd")])
     assert diverge.csv("ok_last")[1].shape[0] == N_ROWS
     assert math.isclose(data[-1, cols.index("load.yd")], 1e8)   # the load the plant failed on
+
+
+def test_after_fatal_the_master_calls_nothing_more_on_the_instance():
+    """FMI 2.0, 2.1.3: after fmi2Fatal no function of the FMU may be called, free included."""
+    from unittest import mock
+
+    from scenarios.master import _Instance
+
+    for fatal, calls in ((True, 0), (False, 1)):
+        inst = _Instance.__new__(_Instance)
+        inst.fmu, inst.c, inst.initialized, inst.fatal = mock.Mock(), 1234, True, fatal
+        inst.close()
+        assert inst.fmu.terminate.call_count == calls
+        assert inst.fmu.fmi2FreeInstance.call_count == calls
+        assert inst.c is None
+
+
+def test_the_raising_case_is_marked_fatal_and_the_next_instance_runs(faults):
+    err = faults.summary["cases"]["raise"]["error"]
+    assert "with status Fatal" in err, err
+    assert faults.summary["cases"]["ok_after_raise"]["status"] == "ok"
