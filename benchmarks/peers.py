@@ -8,12 +8,13 @@ the pythonfmu libraries while the interpreter still holds objects they made, and
 the interpreter's finalisation then crashes now and then (tests/test_interop_tools.py).
 
 The kernel (``EHA_KERNEL``) is chosen by the parent through the environment, before
-anything is imported; a numba worker compiles the kernel first (timed apart, then
-excluded): the FMUs loaded afterwards share the process's module cache, so they
+anything is imported; a numba worker compiles the kernel first, or loads it from
+numba's on-disk cache (timed apart, then excluded): the FMUs loaded afterwards share the process's module cache, so they
 run the already compiled kernel.
 
 Kinds:
 
+* ``warm``     the kernel's start-up alone (numba: compile, or load from numba's cache);
 * ``own``      this project's master (``scenarios.master.run_case``, CSV written as
                ``eha run`` does), then in the same process the direct core loop
                (``scenarios.direct.run_direct``), the plant and the reference alone
@@ -66,15 +67,20 @@ def _since(t):
 
 
 def warm_kernel() -> dict:
-    """Import the plant and, for EHA_KERNEL=numba, compile its kernel (timed)."""
+    """Import the plant and, for EHA_KERNEL=numba, compile (or load from numba's cache)
+    every kernel function the runs call (timed)."""
     from ehaplant import Plant
     from ehaplant.kernel import default_kernel
+
+    from controllers import FLFC
 
     t = _clocks()
     kernel = default_kernel()
     plant = Plant(kernel=kernel)
-    plant.step(0.0, 1e-3, 1.0, 0.0)
+    plant.step(0.0, 1e-3, 1.0, 0.0)            # every kernel entry point the runs use
     plant.outputs(1.0, 0.0)
+    plant.step_outputs(1e-3, 1e-3, 1.0, 0.0)
+    FLFC().step(0.0, 1e-3, 1e-3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1e6, 1e6)   # LFC model terms
     wall, cpu = _since(t)
     return {"kernel": kernel.name, "jit_wall_s": wall if kernel.name == "numba" else 0.0,
             "jit_cpu_s": cpu if kernel.name == "numba" else 0.0}
@@ -539,7 +545,12 @@ def job_sweep(job: dict) -> dict:
     return sweep_bench.run_job(job, Path(job["tmp"]))
 
 
-JOBS = {"own": job_own, "fmpy-ssp": job_fmpy_ssp, "libcosim": job_libcosim, "ecos": job_ecos,
+def job_warm(job: dict) -> dict:
+    """Nothing beyond the kernel's start-up (``warm_kernel``, timed by ``main``)."""
+    return {}
+
+
+JOBS = {"warm": job_warm, "own": job_own, "fmpy-ssp": job_fmpy_ssp, "libcosim": job_libcosim, "ecos": job_ecos,
         "plant": job_plant, "plant-reference": job_plant_reference, "accuracy": job_accuracy,
         "profile": job_profile, "cosim-once": job_cosim_once, "sweep": job_sweep}
 

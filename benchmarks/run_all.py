@@ -84,12 +84,13 @@ class Runner:
         self.tmp = tmp
         self.count = 0
 
-    def __call__(self, kind: str, kernel: str, job: dict, label: str = "", prefix: list[str] = ()) -> dict:
+    def __call__(self, kind: str, kernel: str, job: dict, label: str = "", prefix: list[str] = (),
+                 env: dict | None = None) -> dict:
         self.count += 1
         tag = f"{self.count:03d}-{kind}-{kernel}"
         job_file, out_file = self.tmp / f"{tag}.json", self.tmp / f"{tag}.out.json"
         job_file.write_text(json.dumps(dict(job, kind=kind, tmp=str(self.tmp))))
-        env = dict(os.environ, EHA_KERNEL=kernel,
+        env = dict(os.environ, **(env or {}), EHA_KERNEL=kernel,
                    PYTHONPATH=os.pathsep.join([str(ROOT)] + [p for p in [os.environ.get("PYTHONPATH")] if p]))
         t0 = time.perf_counter()
         try:
@@ -449,8 +450,11 @@ def print_table(doc: dict) -> None:
               + (f"  FAILED x{len(r['failed'])}: {r['failed'][0]}" if r["failed"] else ""))
     jit = [sm["masters"]["own"]["jit_wall_s"] for k, sm in doc["summary"].items() if k == "numba"]
     if jit:
-        P(f"numba JIT compile (per process, excluded above): {fmt(jit[0], '.2f')} s wall "
-          f"(median over the numba workers: {fmt(doc['numba_jit_compile_s_median'], '.2f')} s)")
+        su = doc.get("numba_startup_s", {})
+        P(f"numba kernel start-up per process (excluded above): {fmt(jit[0], '.2f')} s wall "
+          f"(median over the numba workers: {fmt(doc['numba_jit_compile_s_median'], '.2f')} s); "
+          f"with an empty cache (cold compile) {fmt(su.get('cold_compile'), '.2f')} s, "
+          f"from numba's cache {fmt(su.get('cache_load'), '.2f')} s")
     P("Jacobi peers: the plant integrates [t_k, t_k+1] with the command of t_(k-1) (one sample more delay, "
       "hence their larger max|e|); fmpy.ssp also feeds 0.0 to every input at t_0"
       + "".join(f" and took {sm['masters']['fmpy-ssp'].get('rows'):g} steps for {s['steps']} ({k})"
@@ -570,6 +574,14 @@ def main(argv=None) -> int:
                            "tolerance": sysinfo["tolerance"], "rounds": rounds, "quick": quick,
                            "kernels": kernels, "fmus": f"{fmu_dir} ({how})",
                            "parameters": sysinfo["parameters"], "cpus": os.cpu_count()}
+        if "numba" in kernels:
+            # numba caches the compiled kernel on disk: once with an empty cache (the cold
+            # compile of a first run), once with the project's cache (every later process)
+            cold = run("warm", "numba", {}, label="numba kernel, empty cache",
+                       env={"NUMBA_CACHE_DIR": str(tmp / "numba-cold-cache")})
+            warm = run("warm", "numba", {}, label="numba kernel, cache filled")
+            doc["numba_startup_s"] = {"cold_compile": cold.get("warm", {}).get("jit_wall_s"),
+                                      "cache_load": warm.get("warm", {}).get("jit_wall_s")}
         samples = {}
         if "masters" not in args.skip:
             samples = section_masters(run, sysinfo, kernels, rounds)

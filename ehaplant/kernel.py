@@ -1,333 +1,65 @@
 """The plant's numerical kernel: component laws, right-hand side, Jacobian, Rodas4.
 
-Written once, in scalar arithmetic, so that the same source runs as plain
-Python (the default, standard library only) and compiled by numba when it is
-installed and enabled (``EHA_KERNEL=numba``, or ``EHA_KERNEL=auto``). Vectors
-of the 4-state model ``[x, v, p1, p2]`` are unrolled into scalars: that is the
-fastest form for both.
+Written once, in scalar arithmetic (``ehaplant/kernel_functions.py``), so that the
+same source runs as plain Python (the default, standard library only) and compiled
+by numba when it is installed and enabled (``EHA_KERNEL=numba``, or
+``EHA_KERNEL=auto``). Vectors of the 4-state model ``[x, v, p1, p2]`` are unrolled
+into scalars: that is the fastest form for both.
 
 ``make_kernel(decorate)`` builds the kernel with ``decorate`` applied to every
-function (identity or ``numba.njit``); ``P`` is ``EhaParams.kernel()`` in the form
+function (identity, ``numba.njit`` or a test's wrapper): it executes
+``kernel_functions.py`` as a module of its own with that decoration, so the
+functions call each other through module globals. The numba kernel is cached on
+disk by numba (``__pycache__`` beside the source, or numba's user cache folder when
+that is read-only; ``NUMBA_CACHE_DIR`` overrides): only the first process after a
+change of the source compiles it. ``P`` is ``EhaParams.kernel()`` in the form
 ``kernel.pack(P)`` gives (a tuple; a float64 array for numba, faster to pass).
 """
 from __future__ import annotations
 
-import math
+import importlib.util
+import itertools
 import os
+import sys
+from pathlib import Path
 from types import SimpleNamespace
 
 __all__ = ["make_kernel", "python_kernel", "compiled_kernel", "default_kernel",
-           "STATUS_OK", "STATUS_STEP_TOO_SMALL", "STATUS_NONFINITE"]
+           "STATUS_OK", "STATUS_STEP_TOO_SMALL", "STATUS_NONFINITE", "FUNCTIONS"]
 
 STATUS_OK = 0
 STATUS_STEP_TOO_SMALL = 1
 STATUS_NONFINITE = 2
 
-# Rodas4 (Hairer & Wanner, Solving ODEs II, IV.7): 6 stages, order 4(3),
-# L-stable and stiffly accurate. Autonomous form: inputs are held over a step.
-GAM = 0.25
-A21 = 1.544
-A31, A32 = 0.9466785280815826, 0.2557011698983284
-A41, A42, A43 = 3.314825187068521, 2.896124015972201, 0.9986419139977817
-A51, A52, A53, A54 = 1.221224509226641, 6.019134481288629, 12.53708332932087, -0.6878860361058950
-C21 = -5.6688
-C31, C32 = -2.430093356833875, -0.2063599157091915
-C41, C42, C43 = -0.1073529058151375, -9.594562251023355, -20.47028614809616
-C51, C52, C53, C54 = 7.496443313967647, -10.24680431464352, -33.99990352819905, 11.70890893206160
-C61, C62, C63, C64, C65 = (8.083246795921522, -7.981132988064893, -31.52159432874371,
-                           16.31930543123136, -6.058818238834054)
-SQRT_2E = math.sqrt(2.0 * math.e)
+#: the kernel's functions, as attributes of every kernel
+FUNCTIONS = ("orifice", "smooth_step", "pocv", "relief", "friction", "end_stop", "rhs", "jac",
+             "lu", "solve", "rodas_step", "advance", "advance_outputs", "gammas")
+
+_SOURCE = Path(__file__).with_name("kernel_functions.py")
+_copies = itertools.count()
 
 
-def make_kernel(decorate):
-    """Build the kernel functions, each wrapped by ``decorate``."""
-    sqrt = math.sqrt
-    exp = math.exp
-    tanh = math.tanh
+def make_kernel(decorate, module_name: str | None = None) -> SimpleNamespace:
+    """The kernel functions, each wrapped by ``decorate``, as a namespace.
 
-    @decorate
-    def orifice(dp, gq, pcr2):
-        """Flow per unit area q/A and its slope d(q/A)/d(dp) (laminar transition)."""
-        r = dp * dp + pcr2
-        r4 = sqrt(sqrt(r))
-        return gq * dp / r4, gq * (0.5 * dp * dp + pcr2) / (r * r4)
-
-    @decorate
-    def smooth_step(z):
-        if z <= 0.0:
-            return 0.0, 0.0
-        if z >= 1.0:
-            return 1.0, 0.0
-        return z * z * (3.0 - 2.0 * z), 6.0 * z * (1.0 - z)
-
-    @decorate
-    def pocv(pi, pj, P):
-        """PoCV into chamber i from the accumulator: (Q, dQ/dpi, dQ/dpj)."""
-        gq = P[10]; pcr2 = P[11]; Pacc = P[12]; Apocv = P[13]; Aleak = P[14]
-        pcrack = P[15]; dpopen = P[16]; kpilot = P[17]; dps2 = P[18]
-        zp = pj - Pacc
-        sq = sqrt(zp * zp + dps2)
-        smax = 0.5 * (zp + sq)
-        dsmax = 0.5 * (1.0 + zp / sq)
-        s, ds = smooth_step(((Pacc - pi) + kpilot * smax - pcrack) / dpopen)
-        span = Apocv - Aleak
-        area = Aleak + span * s
-        dA = span * ds / dpopen
-        g, dg = orifice(Pacc - pi, gq, pcr2)
-        return area * g, -dA * g - area * dg, dA * kpilot * dsmax * g
-
-    @decorate
-    def relief(pi, P):
-        """Relief valve from chamber i to the accumulator: (Q, dQ/dpi)."""
-        gq = P[10]; pcr2 = P[11]; Pacc = P[12]; Aleak = P[14]
-        Prel = P[19]; dprel = P[20]; Arel = P[21]
-        s, ds = smooth_step((pi - Prel) / dprel)
-        span = Arel - Aleak
-        area = Aleak + span * s
-        g, dg = orifice(pi - Pacc, gq, pcr2)
-        return area * g, span * ds / dprel * g + area * dg
-
-    @decorate
-    def friction(v, P):
-        """Stribeck friction force (viscous part excluded) and its slope dF/dv."""
-        FC = P[24]; Fbrk = P[25]; vst = P[26]; vcl = P[27]
-        u = v / vst
-        ex = exp(-u * u)
-        th = tanh(v / vcl)
-        a = SQRT_2E * (Fbrk - FC)
-        return a * ex * u + FC * th, a * ex * (1.0 - 2.0 * u * u) / vst + FC * (1.0 - th * th) / vcl
-
-    @decorate
-    def end_stop(x, v, P):
-        """Penalty force of the end stops and its partials (F, dF/dx, dF/dv)."""
-        hs = P[2]; K = P[28]; C = P[29]
-        d_up = x - hs
-        if d_up > 0.0:
-            if v > 0.0:
-                return -K * d_up - C * v, -K, -C
-            return -K * d_up, -K, 0.0
-        d_lo = -hs - x
-        if d_lo > 0.0:
-            if v < 0.0:
-                return K * d_lo - C * v, -K, -C
-            return K * d_lo, -K, 0.0
-        return 0.0, 0.0, 0.0
-
-    @decorate
-    def rhs(x, v, p1, p2, omega, d, P):
-        """Time derivatives (xdot, vdot, p1dot, p2dot) at constant inputs."""
-        A1 = P[0]; A2 = P[1]; V01 = P[3]; V02 = P[4]; m = P[5]; beta = P[6]
-        sigma = P[7]; wmax = P[8]; Cleak = P[9]; Ksp = P[22]; Bv = P[23]
-        w = min(max(omega, -wmax), wmax)
-        Q1v = pocv(p1, p2, P)[0]
-        Q2v = pocv(p2, p1, P)[0]
-        Q3v = relief(p1, P)[0]
-        Q4v = relief(p2, P)[0]
-        Qi = Cleak * (p1 - p2)
-        Qp = sigma * w
-        Ff = friction(v, P)[0]
-        Fs = end_stop(x, v, P)[0]
-        vdot = (A1 * p1 - A2 * p2 - Bv * v - Ksp * x - Ff - d + Fs) / m
-        p1dot = beta / (V01 + A1 * x) * (Qp + Q1v - Q3v - Qi - A1 * v)
-        p2dot = beta / (V02 - A2 * x) * (-Qp + Q2v - Q4v + Qi + A2 * v)
-        return v, vdot, p1dot, p2dot
-
-    @decorate
-    def jac(x, v, p1, p2, omega, d, P):
-        """Rows 1..3 of the Jacobian d(rhs)/d(x, v, p1, p2); row 0 is (0, 1, 0, 0)."""
-        A1 = P[0]; A2 = P[1]; V01 = P[3]; V02 = P[4]; m = P[5]; beta = P[6]
-        sigma = P[7]; wmax = P[8]; Cleak = P[9]; Ksp = P[22]; Bv = P[23]
-        w = min(max(omega, -wmax), wmax)
-        Q1v, d11, d12 = pocv(p1, p2, P)
-        Q2v, d22, d21 = pocv(p2, p1, P)
-        Q3v, d33 = relief(p1, P)
-        Q4v, d44 = relief(p2, P)
-        Qi = Cleak * (p1 - p2)
-        Qp = sigma * w
-        dFf = friction(v, P)[1]
-        _, dFsx, dFsv = end_stop(x, v, P)
-        V1 = V01 + A1 * x
-        V2 = V02 - A2 * x
-        D1 = beta / V1
-        D2 = beta / V2
-        R1 = Qp + Q1v - Q3v - Qi - A1 * v
-        R2 = -Qp + Q2v - Q4v + Qi + A2 * v
-        return ((-Ksp + dFsx) / m, (-Bv - dFf + dFsv) / m, A1 / m, -A2 / m,
-                -D1 * A1 / V1 * R1, -D1 * A1, D1 * (d11 - d33 - Cleak), D1 * (d12 + Cleak),
-                D2 * A2 / V2 * R2, D2 * A2, D2 * (d21 + Cleak), D2 * (d22 - d44 - Cleak))
-
-    @decorate
-    def lu(c, J):
-        """Doolittle LU of W = c·I - J without pivoting.
-
-        The pivots are positive for this model's Jacobian structure at the step
-        sizes used (h <= 1 ms). Should one vanish, plain Python raises
-        ZeroDivisionError (the plant reports it as PlantError) and numba gives
-        inf/nan, which the error control rejects.
-        """
-        w10 = -J[0]; w11 = c - J[1]; w12 = -J[2]; w13 = -J[3]
-        w20 = -J[4]; w21 = -J[5]; w22 = c - J[6]; w23 = -J[7]
-        w30 = -J[8]; w31 = -J[9]; w32 = -J[10]; w33 = c - J[11]
-        # row 0 of W is (c, -1, 0, 0)
-        l10 = w10 / c; l20 = w20 / c; l30 = w30 / c
-        u11 = w11 + l10
-        u12 = w12
-        u13 = w13
-        l21 = (w21 + l20) / u11
-        l31 = (w31 + l30) / u11
-        u22 = w22 - l21 * u12
-        u23 = w23 - l21 * u13
-        l32 = (w32 - l31 * u12) / u22
-        u33 = w33 - l31 * u13 - l32 * u23
-        return (c, l10, l20, l30, u11, u12, u13, l21, l31, u22, u23, l32, u33)
-
-    @decorate
-    def solve(F, b0, b1, b2, b3):
-        c = F[0]; l10 = F[1]; l20 = F[2]; l30 = F[3]; u11 = F[4]; u12 = F[5]; u13 = F[6]
-        l21 = F[7]; l31 = F[8]; u22 = F[9]; u23 = F[10]; l32 = F[11]; u33 = F[12]
-        y1 = b1 - l10 * b0
-        y2 = b2 - l20 * b0 - l21 * y1
-        y3 = b3 - l30 * b0 - l31 * y1 - l32 * y2
-        x3 = y3 / u33
-        x2 = (y2 - u23 * x3) / u22
-        x1 = (y1 - u12 * x2 - u13 * x3) / u11
-        x0 = (b0 + x1) / c
-        return x0, x1, x2, x3
-
-    @decorate
-    def rodas_step(y0, y1, y2, y3, omega, d, h, P):
-        """One Rodas4 step of length h: the new state and the error estimate."""
-        f0, f1, f2, f3 = rhs(y0, y1, y2, y3, omega, d, P)
-        F = lu(1.0 / (GAM * h), jac(y0, y1, y2, y3, omega, d, P))
-        ih = 1.0 / h
-        a0, a1, a2, a3 = solve(F, f0, f1, f2, f3)
-        f0, f1, f2, f3 = rhs(y0 + A21 * a0, y1 + A21 * a1, y2 + A21 * a2, y3 + A21 * a3,
-                             omega, d, P)
-        b0, b1, b2, b3 = solve(F, f0 + C21 * ih * a0, f1 + C21 * ih * a1,
-                               f2 + C21 * ih * a2, f3 + C21 * ih * a3)
-        f0, f1, f2, f3 = rhs(y0 + A31 * a0 + A32 * b0, y1 + A31 * a1 + A32 * b1,
-                             y2 + A31 * a2 + A32 * b2, y3 + A31 * a3 + A32 * b3, omega, d, P)
-        c0, c1, c2, c3 = solve(F, f0 + ih * (C31 * a0 + C32 * b0), f1 + ih * (C31 * a1 + C32 * b1),
-                               f2 + ih * (C31 * a2 + C32 * b2), f3 + ih * (C31 * a3 + C32 * b3))
-        f0, f1, f2, f3 = rhs(y0 + A41 * a0 + A42 * b0 + A43 * c0, y1 + A41 * a1 + A42 * b1 + A43 * c1,
-                             y2 + A41 * a2 + A42 * b2 + A43 * c2, y3 + A41 * a3 + A42 * b3 + A43 * c3,
-                             omega, d, P)
-        d0, d1, d2, d3 = solve(F, f0 + ih * (C41 * a0 + C42 * b0 + C43 * c0),
-                               f1 + ih * (C41 * a1 + C42 * b1 + C43 * c1),
-                               f2 + ih * (C41 * a2 + C42 * b2 + C43 * c2),
-                               f3 + ih * (C41 * a3 + C42 * b3 + C43 * c3))
-        s0 = A51 * a0 + A52 * b0 + A53 * c0 + A54 * d0
-        s1 = A51 * a1 + A52 * b1 + A53 * c1 + A54 * d1
-        s2 = A51 * a2 + A52 * b2 + A53 * c2 + A54 * d2
-        s3 = A51 * a3 + A52 * b3 + A53 * c3 + A54 * d3
-        f0, f1, f2, f3 = rhs(y0 + s0, y1 + s1, y2 + s2, y3 + s3, omega, d, P)
-        e0, e1, e2, e3 = solve(F, f0 + ih * (C51 * a0 + C52 * b0 + C53 * c0 + C54 * d0),
-                               f1 + ih * (C51 * a1 + C52 * b1 + C53 * c1 + C54 * d1),
-                               f2 + ih * (C51 * a2 + C52 * b2 + C53 * c2 + C54 * d2),
-                               f3 + ih * (C51 * a3 + C52 * b3 + C53 * c3 + C54 * d3))
-        s0 += e0; s1 += e1; s2 += e2; s3 += e3
-        f0, f1, f2, f3 = rhs(y0 + s0, y1 + s1, y2 + s2, y3 + s3, omega, d, P)
-        g0, g1, g2, g3 = solve(F, f0 + ih * (C61 * a0 + C62 * b0 + C63 * c0 + C64 * d0 + C65 * e0),
-                               f1 + ih * (C61 * a1 + C62 * b1 + C63 * c1 + C64 * d1 + C65 * e1),
-                               f2 + ih * (C61 * a2 + C62 * b2 + C63 * c2 + C64 * d2 + C65 * e2),
-                               f3 + ih * (C61 * a3 + C62 * b3 + C63 * c3 + C64 * d3 + C65 * e3))
-        return (y0 + s0 + g0, y1 + s1 + g1, y2 + s2 + g2, y3 + s3 + g3, g0, g1, g2, g3)
-
-    @decorate
-    def advance(y0, y1, y2, y3, omega, d, T, h, hmax, rtol, atol, P):
-        """Integrate over [0, T] at constant inputs with error control.
-
-        Returns (x, v, p1, p2, h_next, accepted, rejected, status); on a
-        non-OK status the state returned is the last accepted one.
-        """
-        t = 0.0
-        acc = 0
-        rej = 0
-        last_rejected = False
-        hmin = 1e-12 * T
-        if h > hmax:
-            h = hmax
-        h_next = h
-        while T - t > 1e-12 * T:
-            last = t + h >= T * (1.0 - 1e-12)
-            hs = T - t if last else h
-            n0, n1, n2, n3, e0, e1, e2, e3 = rodas_step(y0, y1, y2, y3, omega, d, hs, P)
-            s0 = atol[0] + rtol * max(abs(y0), abs(n0))
-            s1 = atol[1] + rtol * max(abs(y1), abs(n1))
-            s2 = atol[2] + rtol * max(abs(y2), abs(n2))
-            s3 = atol[3] + rtol * max(abs(y3), abs(n3))
-            q0 = e0 / s0; q1 = e1 / s1; q2 = e2 / s2; q3 = e3 / s3
-            err = sqrt(0.25 * (q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3))  # inf, not OverflowError
-            if err <= 1.0:  # False for NaN
-                t = T if last else t + hs
-                y0 = n0; y1 = n1; y2 = n2; y3 = n3
-                acc += 1
-                fac = 5.0 if err < 1e-10 else min(5.0, max(0.2, 0.9 * err ** -0.25))
-                if last_rejected and fac > 1.0:
-                    fac = 1.0
-                h_new = min(hs * fac, hmax)
-                if not last or hs * fac < h:
-                    h_next = h_new
-                h = h_new
-                last_rejected = False
-            else:
-                rej += 1
-                fac = 0.2 if err != err or err > 1e300 else max(0.2, 0.9 * err ** -0.25)
-                h = hs * fac
-                h_next = h
-                last_rejected = True
-                if h < hmin:
-                    return y0, y1, y2, y3, h_next, acc, rej, STATUS_STEP_TOO_SMALL
-        if not (abs(y0) + abs(y1) + abs(y2) + abs(y3) < 1e300):
-            return y0, y1, y2, y3, h_next, acc, rej, STATUS_NONFINITE
-        return y0, y1, y2, y3, h_next, acc, rej, STATUS_OK
-
-    @decorate
-    def advance_outputs(y0, y1, y2, y3, omega, d, T, h, hmax, rtol, atol, P):
-        """``advance``, then the plant's outputs at the new state, in one call.
-
-        Returns advance's 8 values followed by (a, pL, q_pump, F_friction).
-        """
-        x, v, p1, p2, h_next, acc, rej, status = advance(y0, y1, y2, y3, omega, d, T, h, hmax,
-                                                         rtol, atol, P)
-        a = rhs(x, v, p1, p2, omega, d, P)[1]
-        wmax = P[8]
-        w = min(max(omega, -wmax), wmax)
-        return (x, v, p1, p2, h_next, acc, rej, status,
-                a, p1 - P[1] / P[0] * p2, P[7] * w, friction(v, P)[0])
-
-    @decorate
-    def gammas(x, v, p1, p2, P):
-        """(γ1, γ2, γ3, γ4) of the third-order model x''' = −γ1·a − γ2·v + γ3 + γ4·ω.
-
-        γ1 = (B_v + F_f′(v))/m, γ2 = (K_sp + A1²Δ1 + A2²Δ2)/m,
-        γ3 = (A1Δ1(Q1v − Q3v − Q_i) − A2Δ2(Q2v − Q4v + Q_i))/m, γ4 = (A1Δ1 + A2Δ2)σ_p/m,
-        Δ1 = β_e/(V01 + A1·x), Δ2 = β_e/(V02 − A2·x) (spec section 2: the LFC's model).
-        """
-        A1 = P[0]; A2 = P[1]; V01 = P[3]; V02 = P[4]; m = P[5]; beta = P[6]
-        sigma = P[7]; Cleak = P[9]; Ksp = P[22]; Bv = P[23]
-        AD1 = A1 * (beta / (V01 + A1 * x))
-        AD2 = A2 * (beta / (V02 - A2 * x))
-        Qi = Cleak * (p1 - p2)
-        Q13i = pocv(p1, p2, P)[0] - relief(p1, P)[0] - Qi
-        Q24i = pocv(p2, p1, P)[0] - relief(p2, P)[0] + Qi
-        return ((Bv + friction(v, P)[1]) / m,
-                (Ksp + A1 * AD1 + A2 * AD2) / m,
-                (AD1 * Q13i - AD2 * Q24i) / m,
-                (AD1 + AD2) * sigma / m)
-
-    return SimpleNamespace(orifice=orifice, smooth_step=smooth_step, pocv=pocv, relief=relief,
-                           friction=friction, end_stop=end_stop, rhs=rhs, jac=jac, lu=lu,
-                           solve=solve, rodas_step=rodas_step, advance=advance,
-                           advance_outputs=advance_outputs, gammas=gammas,
-                           pack=tuple, name="custom")
+    ``module_name`` names the module the functions live in (numba's cache keys on
+    it); by default a new private name per call.
+    """
+    name = module_name or f"ehaplant._kernel_{next(_copies)}"
+    spec = importlib.util.spec_from_file_location(name, _SOURCE)
+    module = importlib.util.module_from_spec(spec)
+    module.DECORATE = decorate
+    sys.modules[name] = module            # numba resolves the functions' globals by module
+    spec.loader.exec_module(module)
+    return SimpleNamespace(**{f: getattr(module, f) for f in FUNCTIONS}, pack=tuple,
+                           name="custom", module=module)
 
 
 def _identity(fn):
     return fn
 
 
-python_kernel = make_kernel(_identity)
+python_kernel = make_kernel(_identity, "ehaplant._kernel_python")
 python_kernel.name = "python"
 
 _compiled = None
@@ -343,7 +75,8 @@ def compiled_kernel():
             return None
         import numpy as np
 
-        _compiled = make_kernel(numba.njit(cache=False, fastmath=False, error_model="numpy"))
+        _compiled = make_kernel(numba.njit(cache=True, fastmath=False, error_model="numpy"),
+                                "ehaplant._kernel_numba")
         _compiled.name = "numba"
         # constants as a float64 array: numba unboxes a 30-tuple in ~0.5 µs per call
         _compiled.pack = lambda values: np.array(values, dtype=np.float64)
@@ -351,11 +84,12 @@ def compiled_kernel():
 
 
 def default_kernel():
-    """The kernel selected by ``EHA_KERNEL``: ``python`` (default), ``numba`` or ``auto``.
+    """The kernel selected by ``EHA_KERNEL``: ``python`` (default, also when empty),
+    ``numba`` or ``auto``.
 
     ``numba`` fails when numba is missing; ``auto`` falls back to Python.
     """
-    choice = os.environ.get("EHA_KERNEL", "python").strip().lower()
+    choice = os.environ.get("EHA_KERNEL", "").strip().lower() or "python"
     if choice == "python":
         return python_kernel
     if choice in ("numba", "auto"):
