@@ -200,6 +200,13 @@ def job_own(job: dict) -> dict:
                      "max_abs_error_m": max_error(d.column("time"), d.column("reference.yd"), dx, win),
                      "max_abs_diff_vs_cosim_m": float(np.max(np.abs(dx - x)))}
 
+    # the co-simulation once more: the limit compares it, as the direct loop, best of two
+    r2 = run_case(case, csv_path=tmp / f"own-{os.getpid()}.csv", keep=False)
+    (tmp / f"own-{os.getpid()}.csv").unlink(missing_ok=True)
+    out["cosim_best"] = {"loop_cpu_s": min(r.loop_cpu_s, r2.loop_cpu_s),
+                         "loop_wall_s": min(r.loop_time_s, r2.loop_time_s),
+                         "runs_loop_cpu_s": [r.loop_cpu_s, r2.loop_cpu_s]}
+
     # 3. the plant and the reference alone, on the inputs of the run (their share of the loop)
     # row k+1: the command held over [t_k, t_k+1]; Python floats, as the FMU receives them
     omega = r.column("controller.omega").tolist()

@@ -242,6 +242,9 @@ def summarize_masters(samples: dict, sysinfo: dict) -> dict:
 
         # section 2 from the own worker: cosim, direct, floor, raw calls, plant alone
         own = [s["result"] for s in by_tool["own"] if s.get("ok")]
+        # the limit compares like with like: the co-simulation, like the direct loop,
+        # best of two runs in the worker (section 1 keeps the first run, as the peers get)
+        own = [dict(x, cosim=x.get("cosim_best", x["cosim"])) for x in own]
         lim = {}
         if own:
             def m(path):
