@@ -170,6 +170,7 @@ class SampledController:
         """Initial state; outputs omega = 0 and the nominal (or minimum) gains."""
         self._configure()
         self._Ts = float(self.params.Ts)
+        self._h_n = (None, 0)           # the last step size and its number of samples
         self.time = float(start_time)
         self._reset_state()
         self._held = self._initial_outputs()
@@ -196,7 +197,10 @@ class SampledController:
         at ``Ts`` would apply at ``t``. With ``h = Ts`` (the normal case) this
         is one ``update``.
         """
-        n = self.samples_in(h)
+        h_last, n = self._h_n
+        if h != h_last:                  # the same h step after step: checked once
+            n = self.samples_in(h)
+            self._h_n = (h, n)
         if len(inputs) != len(self.INPUTS):
             raise ValueError(f"{self.NAME}.step takes {len(self.INPUTS)} inputs "
                              f"({', '.join(INPUT_NAMES)}), got {len(inputs)}")
