@@ -203,9 +203,9 @@ class _Log:
         return list(self.messages.get(instance, ()))
 
     def clear(self) -> None:
-        # in place: the generated loop holds ``errors`` and tests it after every call
         self.messages.clear()
-        self.warnings.clear()
+        self.warnings = []              # a new list: an earlier RunResult keeps its own
+        # in place: the generated loop holds ``errors`` and tests it after every call
         self.errors.clear()
 
 
@@ -482,7 +482,7 @@ def _loop_source(case: Case, algorithm: str, plan: _Plan, insts: dict[str, _Inst
         step = "H" if every == 1 else repr(every * h)
         body += [f"s = do{i}(c{i}, t, {step}, 1)",
                  f"if s: chk(s, k, {name!r}, 'fmi2DoStep')",
-                     f"if ERR: chk_log(k, {name!r}, 'fmi2DoStep')"]
+                 f"if ERR: chk_log(k, {name!r}, 'fmi2DoStep')"]
         nout = len(plan.slices[name])
         off = plan.offsets[name] * 8
         if nout:
@@ -596,10 +596,10 @@ def run_case(case: Case, *, csv_path: Path | None = None, algorithm: str | None 
             if status == 1:
                 log.warnings.append(f"{comp}: {function} returned Warning at t = {t!r} s")
                 return
-            check_finite(1, k - kbase + 2, kbase)     # did a non-finite output come first?
-            state["k_fail"] = k
             if status == 4:
                 insts[comp].fatal = True
+            check_finite(1, k - kbase + 2, kbase)     # did a non-finite output come first?
+            state["k_fail"] = k
             raise FmiError(comp, insts[comp].model, function, status, t, log.last(comp))
 
         def chk_log(k: int, comp: str, function: str) -> None:

@@ -368,3 +368,18 @@ def test_many_instantiations_in_one_process(paper):
     first = run_case(case).data
     for _ in range(6):
         np.testing.assert_array_equal(run_case(case).data, first)
+
+
+def test_a_new_run_leaves_the_warnings_of_an_earlier_result_alone():
+    """The logger is shared by the process: a new run starts empty lists, it does not
+    empty the ones an earlier RunResult holds; the error dict is cleared in place (the
+    generated loop holds it)."""
+    from scenarios.master import _logger
+
+    log = _logger()
+    log.warnings.append("plant: fmi2DoStep returned Warning at t = 0.1 s")
+    log.errors["x"] = ["[Error] boom"]
+    kept, errors = log.warnings, log.errors
+    log2 = _logger()
+    assert kept == ["plant: fmi2DoStep returned Warning at t = 0.1 s"]
+    assert log2.warnings == [] and log2.errors is errors and errors == {}
