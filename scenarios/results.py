@@ -81,15 +81,16 @@ def jsonable(obj: Any) -> Any:
     return obj
 
 
-def write_json_atomic(path: Path, obj: Any) -> None:
-    """Write ``obj`` as indented JSON to ``path`` via a temporary file and ``os.replace``."""
+def _write_atomic(path: Path, write) -> None:
+    """Call ``write(f)`` on a temporary file in the folder of ``path``, fsync it, then
+    ``os.replace`` it onto ``path``: a reader sees the old file or the new one, never
+    half of one; on any failure the temporary file is removed and the old file stays."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as f:
-            json.dump(jsonable(obj), f, indent=2, allow_nan=False)
-            f.write("\n")
+            write(f)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
@@ -99,21 +100,16 @@ def write_json_atomic(path: Path, obj: Any) -> None:
         except OSError:
             pass
         raise
+
+
+def write_json_atomic(path: Path, obj: Any) -> None:
+    """Write ``obj`` as indented JSON to ``path`` atomically (see ``_write_atomic``)."""
+    def write(f):
+        json.dump(jsonable(obj), f, indent=2, allow_nan=False)
+        f.write("\n")
+    _write_atomic(path, write)
 
 
 def write_text_atomic(path: Path, text: str) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    """Write ``text`` to ``path`` atomically (see ``_write_atomic``)."""
+    _write_atomic(path, lambda f: f.write(text))
