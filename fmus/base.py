@@ -33,6 +33,9 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
+import sys
+import threading
 from pathlib import Path
 from typing import Any, ClassVar
 from xml.etree import ElementTree
@@ -59,6 +62,18 @@ _INSTANTIATED, _INIT, _STEP, _TERMINATED, _ERROR = (
 _NAN = float("nan")
 _INF = float("inf")
 _isfinite = math.isfinite
+
+
+def _offer_fast_path(slave) -> None:
+    """Offer ``slave`` to the FMU's native shim (``fmus/native/shim.c``), which then calls its
+    ``set_real``/``get_real``/``do_step`` directly instead of through PythonFMU's binary: the
+    shim creates the module ``_eha_fmu_shim`` with a dict ``pending`` before fmi2Instantiate and
+    takes the slave this thread registered there. Without the shim (the stock binary) there is
+    no such module and nothing happens; ``EHA_FMU_FASTPATH=0`` turns it off."""
+    shim = sys.modules.get("_eha_fmu_shim")
+    pending = getattr(shim, "pending", None)
+    if isinstance(pending, dict) and os.environ.get("EHA_FMU_FASTPATH", "") != "0":
+        pending[threading.get_ident()] = slave
 
 
 @dataclasses.dataclass(frozen=True)
@@ -140,6 +155,7 @@ class CoreSlave(Fmi2Slave):
         self._error_text = ""
         self._guid_text = None
         self.core = None
+        _offer_fast_path(self)
 
     # ------------------------------------------------------------------ interface
     def _declare(self, name, causality, kind, unit, description, start, depends_on=()):

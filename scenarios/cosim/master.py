@@ -58,6 +58,7 @@ from __future__ import annotations
 
 import atexit
 import ctypes
+import gc
 import itertools
 import os
 import shutil
@@ -662,6 +663,12 @@ def run_case(case: Case, *, csv_path: Path | None = None, algorithm: str | None 
         t_loop = _time.perf_counter()
         c_loop = _time.process_time()
         k = 0
+        # the loop makes no reference cycles (measured: a 20,000-step case leaves as much
+        # cyclic garbage as a 2,000-step one, all of it from loading and freeing the FMUs),
+        # so the cyclic collector would only walk the process's long-lived objects (numba's,
+        # the FMUs') again and again; it is back on after the loop, as it was
+        gc_was_on = gc.isenabled()
+        gc.disable()
         try:
             while k < n_steps:
                 k1 = min(k + chunk, n_steps)
@@ -676,6 +683,8 @@ def run_case(case: Case, *, csv_path: Path | None = None, algorithm: str | None 
                     progress(k, n_steps)
             emit(k - kbase + 1, kbase)             # the rest, t_N included
         finally:
+            if gc_was_on:
+                gc.enable()
             loop_time = _time.perf_counter() - t_loop
             loop_cpu = _time.process_time() - c_loop
     except FmiError:
