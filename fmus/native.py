@@ -129,7 +129,10 @@ def native_key() -> str:
     if not support.ok:
         return "stock"
     h = hashlib.sha256(SHIM_SOURCE.read_bytes())
-    h.update(json.dumps(host_requirements(), sort_keys=True).encode())
+    # the interpreter by what it is, not by the name it was started with: a virtual
+    # environment's `python` and `python3` (`eha` starts the latter) build the same FMU
+    req = dict(host_requirements(), executable=[sys.prefix, os.path.realpath(sys.executable)])
+    h.update(json.dumps(req, sort_keys=True).encode())
     h.update(support.compiler.encode())
     return h.hexdigest()
 

@@ -272,13 +272,13 @@ def _kernel() -> str | None:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    args.kernel = _kernel()
-    if args.kernel is None:
-        return EXIT_BAD_SCENARIO
     if (args.jobs or _default_workers()) > 1 and not _is_ssp(args.scenario) and \
             (args.case is None or len(args.case) > 1):
         from .study.runner import start_workers_early
-        start_workers_early()          # the workers' imports, while the scenario loads
+        start_workers_early()          # the workers' imports, while this process goes on
+    args.kernel = _kernel()
+    if args.kernel is None:
+        return EXIT_BAD_SCENARIO
     if _is_ssp(args.scenario):
         # the archive is extracted under the output folder (and removed after the run)
         out = Path(args.out) if args.out else Path("results") / _scenario_stem(args.scenario)
@@ -912,6 +912,10 @@ def entry() -> None:
     """The ``eha`` command: :func:`main`, then :func:`scenarios.cosim.master.quick_exit`
     (Python's clean-up, not the C libraries' exit-time destructors, which can abort a
     process that has loaded the FMUs)."""
+    # one case runs in one process (--jobs runs one process per CPU): the BLAS libraries'
+    # worker threads (numpy's and scipy's OpenBLAS start one each on 2 CPUs) would only
+    # compete with the cases for the same cores; a value the user set is kept
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     code = main()
     from .cosim.master import quick_exit
     quick_exit(code)

@@ -9,32 +9,24 @@ The FMUs' Python code imports the same modules, which it then finds imported.
 """
 from __future__ import annotations
 
+import gc
+
 import scenarios.cosim.master  # noqa: F401  (fmpy, numpy, the master)
 import scenarios.study.metrics  # noqa: F401
+from scenarios.study.runner import warm_kernel
 
 
 def warm() -> str:
-    """Call the kernel functions the plant and the LFC/FLFC cores use, with the argument
-    types the FMUs give them, so that numba has them loaded; the kernel's name, or the
-    error that selecting it raised (the parent reports that before starting workers)."""
+    """Select the kernel as eha run's workers do and, when it is numba, load it
+    (:func:`scenarios.study.runner.warm_kernel`); the kernel's name, or the error that
+    selecting it raised (the workers then select and report it themselves)."""
     from ehaplant.kernel import default_kernel, prefer_compiled
     prefer_compiled()                       # the forkserver of eha run's workers
     try:
         kernel = default_kernel()
     except (ValueError, RuntimeError) as exc:
         return str(exc)
-    if kernel.name != "numba":
-        return kernel.name
-    from controllers import FLFC, LFC
-    from ehaplant import Plant
-    plant = Plant(kernel=kernel)
-    plant.step(0.0, 1e-3, 10.0, 0.0)
-    plant.step_outputs(1e-3, 1e-3, 10.0, 0.0)
-    u = (0.001, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1e6, 1e6)
-    for core in (LFC(), FLFC()):
-        core.step(0.0, 1e-3, *u)
-        if hasattr(core, "step_outputs"):
-            core.step_outputs(1e-3, 1e-3, *u)
+    warm_kernel(kernel)
     return kernel.name
 
 
@@ -42,3 +34,7 @@ try:
     KERNEL = warm()
 except Exception as exc:  # noqa: BLE001 - the workers then select and load it themselves
     KERNEL = f"{type(exc).__name__}: {exc}"
+
+# what is here now lives as long as the workers: the cyclic collector of a forked worker need
+# not walk it again and again (and a worker's pages stay shared with the forkserver's)
+gc.freeze()
