@@ -194,11 +194,14 @@ def default_kernel():
     ``auto`` is the numba kernel when numba imports (else the Python kernel, the same
     results) in a process whose owner asked for it with :func:`prefer_compiled` -- the
     project's own commands (``eha run`` and its workers) do -- and the Python kernel in any
-    other host (an fmpy script, libcosim, a native host). Measured reason: with the numba
-    kernel, a process that instantiates and frees the LFC/FLFC/plant FMUs repeatedly
-    (15 cycles) aborted at exit in 3 of 12 runs ("corrupted double-linked list", in the
-    exit-time cleanup of numpy's bundled libgfortran), and a native host process always
-    does; with the Python kernel 0 of 12 (docs/interop.md). ``numba`` fails with a
+    other host (an fmpy script, libcosim, a native host). It was chosen so because host
+    processes with the numba kernel aborted at exit (a native host always, a Python host
+    that instantiated and freed the FMUs 15 times in 3 of 12 runs); the cause was PythonFMU's
+    binary releasing its Python state twice at exit, which the native shim now prevents
+    (fmus/native/shim.c; measured after the fix: 0 of 8 native-host runs and 0 of 10 such
+    Python runs abort). The stock binary (the fallback build) still has it, and numba costs a
+    host about a second of start-up per process, so other hosts still ask for it
+    explicitly (docs/interop.md). ``numba`` fails with a
     :class:`RuntimeError` naming ``EHA_KERNEL`` when numba is missing; anything else is a
     :class:`ValueError`.
     """

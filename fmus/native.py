@@ -111,10 +111,10 @@ def host_requirements() -> dict:
         "home": sys.base_prefix,
         "executable": sys.executable,
         "modules": "",                       # the FMUs need only the standard library
-        "optional_modules": ("numba (and its numpy): in a Python host the default "
-                             "EHA_KERNEL=auto uses them when they import (else the standard-"
-                             "library kernel, same results); a native host uses them only for "
-                             "EHA_KERNEL=numba"),
+        "optional_modules": ("numba (and its numpy): used for EHA_KERNEL=numba in the host's "
+                             "environment (and by eha run, whose default EHA_KERNEL=auto takes "
+                             "them when they import); any other host runs the standard-library "
+                             "kernel by default, with the same results"),
         "binary": "",                        # filled per FMU by make_native
         "note": ("A Python host (fmpy, libcosimpy, ecospy) must run CPython >= 'requires' (with the "
                  "'optional_modules' where they import); a native host needs nothing: the FMU loads 'libpython' and starts it "

@@ -15,8 +15,8 @@ def pytest_sessionfinish(session, exitstatus):
 @pytest.hookimpl(trylast=True)
 def pytest_unconfigure(config):
     """Leave with pytest's exit status without the C libraries' exit-time destructors:
-    this process has loaded the FMUs, and those destructors sometimes abort it after every
-    test has passed (see :func:`scenarios.cosim.master.quick_exit`)."""
+    this process has loaded FMUs, and PythonFMU's stock binary damages the heap at exit (the
+    native shim prevents it; see :func:`scenarios.cosim.master.quick_exit`)."""
     status = config.stash.get(_EXIT, None)
     if status is not None:
         from scenarios.cosim.master import quick_exit

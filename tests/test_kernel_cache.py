@@ -152,9 +152,9 @@ def test_the_kernel_choice(monkeypatch):
 
 
 def test_auto_is_python_in_a_native_host_and_without_numba(monkeypatch):
-    """auto takes the Python kernel where the numba kernel cannot be had or would abort the
-    host at exit (a native host); numba asked for explicitly without numba is an error that
-    names EHA_KERNEL and the fix."""
+    """auto takes the Python kernel where the numba kernel cannot be had or is not asked for
+    (a native host); numba asked for explicitly without numba is an error that names
+    EHA_KERNEL and the fix."""
     from ehaplant import kernel as K
     assert not K.in_native_host()                 # pytest runs in a Python process
     monkeypatch.setattr(K, "_prefer_compiled", True)

@@ -81,13 +81,15 @@ def quick_exit(code: int):
     """End the process with ``code`` after Python's own clean-up (the ``atexit`` handlers,
     flushed streams) but without the C libraries' exit-time destructors.
 
-    Why: a process that has loaded the FMUs (PythonFMU's binaries, numpy, numba) sometimes
-    aborts in those destructors, after all its work is done: glibc's "corrupted
-    double-linked list" in numpy's bundled libgfortran (``_gfortrani_close_units`` from
-    ``_dl_fini``), i.e. the heap was damaged earlier by code we have not found. Measured:
-    the test suite's process, all 1214 tests passed, then exit status 134; an ``eha run``
-    subprocess in some runs. Every file the project writes is closed (and fsynced where it
-    is written atomically) before this is called.
+    Why: PythonFMU 0.7's binary releases its Python state twice when the process exits
+    with it loaded (its static ``pyState`` is destroyed, then its ELF destructor assigns to
+    it); the damaged heap then aborts a later free of the exit-time clean-up (glibc's
+    "corrupted double-linked list" in numpy's bundled libgfortran). The native shim of our
+    FMUs prevents it (``fmus/native/shim.c``, checked under valgrind by
+    ``tests/test_fmu_fastpath.py``); FMUs with the stock binary (the fallback build, other
+    PythonFMU FMUs) still have it, so the project's own processes leave this way anyway.
+    Every file the project writes is closed (and fsynced where it is written atomically)
+    before this is called.
     """
     try:
         atexit._run_exitfuncs()

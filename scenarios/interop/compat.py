@@ -287,9 +287,9 @@ def _host_text(fmu_path: Path) -> str:
             f"native (non-Python) importing tool on Linux x86-64: such a tool needs no "
             f"`LD_PRELOAD`,\n`PYTHONHOME` or `PYTHONPATH`. A Python host must run CPython >= "
             f"{host.get('requires')}. numba (with numpy) is needed only for the\nnumba "
-            f"kernel, in the environment of `{host.get('executable')}`: a Python host takes it "
-            f"where it imports (the default\n`EHA_KERNEL=auto`), a native host only for "
-            f"`EHA_KERNEL=numba`.\n"
+            f"kernel, in the environment of `{host.get('executable')}` (a native host) or of the "
+            f"Python host;\nthe FMU takes it for `EHA_KERNEL=numba` (the default `auto` takes the "
+            f"standard-library kernel, same results).\n"
             f"On another machine, install that CPython, point `libpython`, `home` and `executable` "
             f"in `resources/host.json`\nat a local CPython {minor}, or rebuild the FMU with "
             f"`eha build`; see `docs/interop.md` of the project.")
