@@ -440,3 +440,40 @@ def test_master_sets_coupling_delay_for_its_algorithm(paper):
     assert direct.coupling_delay == {"controller": 1}
     assert_close(ja, direct)
     assert run_case(case).coupling_delay == {"controller": 0}
+
+
+# ----------------------------------------------------------------------------- the two loops
+
+@pytest.fixture
+def python_loop(monkeypatch):
+    """Run the master's generated Python loop instead of the compiled one (cloop.c)."""
+    monkeypatch.setenv("EHA_MASTER_LOOP", "python")
+
+
+@pytest.mark.parametrize("algorithm,every", [("gauss-seidel", 1), ("jacobi", 1),
+                                             ("gauss-seidel", 4), ("jacobi", 5)])
+def test_the_compiled_loop_makes_the_python_loops_calls(tiny, tmp_path, monkeypatch, algorithm,
+                                                        every):
+    """scenarios/cosim/cloop.c and the generated Python loop: the same rows bit for bit, the
+    same CSV bytes (Gauss-Seidel and Jacobi, single- and multi-rate)."""
+    from scenarios.cosim import cloop
+    if cloop.load() is None:
+        pytest.skip("no C compiler: the master runs the Python loop only")
+    case = load_scenario(tiny_scenario(tiny, algorithm=algorithm, every_ctl=every)).cases[0]
+    runs = {}
+    for loop in ("c", "python"):
+        monkeypatch.setenv("EHA_MASTER_LOOP", loop)
+        runs[loop] = run_case(case, csv_path=tmp_path / f"{loop}.csv")
+    assert (runs["c"].loop, runs["python"].loop) == ("c", "python")
+    np.testing.assert_array_equal(runs["c"].data, runs["python"].data)
+    assert (tmp_path / "c.csv").read_bytes() == (tmp_path / "python.csv").read_bytes()
+
+
+def test_the_python_loop_reports_a_failure_as_the_compiled_one(tiny, tmp_path, python_loop):
+    test_fmu_failure_names_component_time_and_message(tiny, tmp_path)
+
+
+def test_the_python_loop_reproduces_the_direct_loop(tiny, python_loop):
+    for algorithm in ("gauss-seidel", "jacobi"):
+        test_tiny_cosim_equals_direct_loop(tiny, algorithm)
+    test_tiny_multirate(tiny)

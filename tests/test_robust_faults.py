@@ -126,8 +126,9 @@ class Run:
         return read_csv(self.out / f"{case}.csv")
 
 
-def _run(scenario: Path, out: Path, *extra: str) -> Run:
-    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+def _run(scenario: Path, out: Path, *extra: str, **environ: str) -> Run:
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+               **environ)
     proc = subprocess.run([sys.executable, "-m", "scenarios.cli", "run", str(scenario), "--out",
                            str(out), "--no-plots", *extra], capture_output=True, text=True,
                           cwd=scenario.parent, env=env, timeout=600)
@@ -293,3 +294,17 @@ def test_the_raising_case_is_marked_fatal_and_the_next_instance_runs(faults):
     err = faults.summary["cases"]["raise"]["error"]
     assert "with status Fatal" in err, err
     assert faults.summary["cases"]["ok_after_raise"]["status"] == "ok"
+
+
+def test_the_python_loop_meets_every_fault_as_the_compiled_loop(faults, tmp_path):
+    """The master's generated Python loop (EHA_MASTER_LOOP=python) and its compiled loop
+    (scenarios/cosim/cloop.c, the default where a C compiler is found) stop at the same call
+    with the same error and keep the same rows."""
+    scenario = next(Path(faults.out).parent.glob("faults.toml"))
+    python = _run(scenario, tmp_path / "out", EHA_MASTER_LOOP="python")
+    assert python.proc.returncode == faults.proc.returncode == 1, python.proc.stderr[-2000:]
+    for name, case in faults.summary["cases"].items():
+        other = python.summary["cases"][name]
+        assert (other["status"], other["error"]) == (case["status"], case["error"]), name
+        assert (tmp_path / "out" / case["csv"]).read_bytes() == \
+            (Path(faults.out) / case["csv"]).read_bytes(), name

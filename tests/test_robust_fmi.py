@@ -678,14 +678,23 @@ def _crash(fmu_dir, name, kind):
                           capture_output=True, text=True, timeout=120)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "LIMITATION of PythonFMU 0.7's binary (not project code): fmi2GetFMUstate with a NULL "
-    "component (before instantiation, or after a failed fmi2Instantiate) dereferences it "
-    "and the host dies of SIGSEGV; Python is never reached. FMI 2.0 leaves calls without "
-    "a valid instance undefined"))
 def test_get_state_before_instantiation_does_not_crash(fmu_dir):
+    """fmi2GetFMUstate with a NULL component (before instantiation, or after a failed
+    fmi2Instantiate): the native shim answers fmi2Error without passing it on. LIMITATION of
+    PythonFMU 0.7's stock binary (the fallback build, not project code): it dereferences the
+    NULL and the host dies of SIGSEGV. FMI 2.0 leaves calls without a valid instance
+    undefined."""
+    import json
+    import zipfile
+    fmu = fmu_dir / "EhaPlant.fmu"
+    loading = json.loads(zipfile.ZipFile(fmu).read("resources/eha_build.json"))["loading"]
     proc = _crash(fmu_dir, "EhaPlant", "null_component")
-    assert proc.returncode == 0 and "SURVIVED" in proc.stdout, (proc.returncode, proc.stderr[-500:])
+    survived = proc.returncode == 0 and "SURVIVED" in proc.stdout
+    if loading == "native":
+        assert survived, (proc.returncode, proc.stderr[-500:])
+        assert "STATUS 3" in proc.stdout, proc.stdout              # fmi2Error
+    else:
+        assert not survived, "the stock binary no longer crashes: drop the limitation"
 
 
 @pytest.mark.xfail(strict=True, reason=(

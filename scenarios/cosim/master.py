@@ -141,6 +141,8 @@ class RunResult:
     loop_cpu_s: float = float("nan")   # CPU time of the stepping loop (robust under load)
     #: component -> the coupling_delay it ran with (scenario's value, else the plan's; 5.6)
     coupling_delay: dict[str, int] = field(default_factory=dict)
+    #: which loop made the FMI calls: "c" (scenarios/cosim/cloop.c) or "python" (generated)
+    loop: str = "python"
 
     @property
     def simulated_time_s(self) -> float:
@@ -205,6 +207,7 @@ class _Log:
         self.sinks: dict[str, list] = {}        # instance name -> list of (status, text)
         self.warnings: list[str] = []
         self.errors: dict[str, list[str]] = {}
+        self.flag = ctypes.c_int(0)             # 1 once an error is logged (the C loop reads it)
         self.callbacks = fmi2CallbackFunctions()
         self._logger = fmi2CallbackLoggerTYPE(self._log)      # keep a reference
         self.callbacks.logger = self._logger
@@ -232,6 +235,7 @@ class _Log:
                 # pythonfmu 0.7 cannot return fmi2Error from calls other than
                 # do-step: they log at Error and return OK, so the log is checked
                 self.errors.setdefault(name, []).append(line)
+                self.flag.value = 1
         except Exception:                                       # never raise into C
             pass
 
@@ -243,6 +247,7 @@ class _Log:
         self.warnings = []              # a new list: an earlier RunResult keeps its own
         # in place: the generated loop holds ``errors`` and tests it after every call
         self.errors.clear()
+        self.flag.value = 0
 
 
 _LOGGER: _Log | None = None
@@ -547,6 +552,95 @@ def _loop_source(case: Case, algorithm: str, plan: _Plan, insts: dict[str, _Inst
     return "\n".join(lines) + "\n"
 
 
+def _loop_ops(case: Case, plan: _Plan, insts: dict[str, _Instance], keep: list):
+    """The operations of one macro step for the C loop (``cloop.c``), in the order and with
+    the values of :func:`_loop_source`'s ``segment``; with, per operation, the component and
+    FMI function named in an error. ``keep`` holds the buffers the operations point into."""
+    from . import cloop
+
+    h = case.experiment.step
+    ops, meta = [], []
+
+    def op(kind, name, fname, every=1, fn=None, c=None, vr=None, n=0, src_row=0, src=0,
+           dst=0, step=0.0):
+        ops.append(cloop.Op(kind, every, fn, c, vr, n, src_row, src, dst, step))
+        meta.append((name, fname))
+
+    def addr(fn) -> int:
+        return ctypes.cast(fn, ctypes.c_void_p).value
+
+    for name in case.order:
+        inst = insts[name]
+        every = case.components[name].every
+        if name in plan.inputs:
+            nin = len(plan.input_vars[name])
+            ivr = _u32([inst.comp.fmu.variables[v].valueReference for v in plan.input_vars[name]])
+            keep.append(ivr)
+            direct = plan.direct[name]
+            if direct is not None:
+                src_row, src = direct[0], direct[1] * 8
+            else:
+                buf = (ctypes.c_double * nin)()
+                keep.append(buf)
+                base = ctypes.addressof(buf)
+                for row, col, pos, n in plan.inputs[name]:
+                    op(cloop.OP_COPY, name, "", every, src_row=row, src=col * 8,
+                       dst=base + pos * 8, n=n * 8)
+                src_row, src = -1, base
+            op(cloop.OP_SET, name, "fmi2SetReal", every, addr(inst.set_real), inst.c,
+               ctypes.addressof(ivr), nin, src_row, src)
+        step = h if every == 1 else every * h
+        op(cloop.OP_DO, name, "fmi2DoStep", every, addr(inst.do_step), inst.c, step=step)
+        nout = len(plan.slices[name])
+        off = plan.offsets[name] * 8
+        if nout:
+            ovr = _u32([inst.comp.fmu.variables[v].valueReference for v in plan.slices[name]])
+            keep.append(ovr)
+            op(cloop.OP_GET, name, "fmi2GetReal", every, addr(inst.get_real), inst.c,
+               ctypes.addressof(ovr), nout, dst=off)
+            if every != 1:
+                op(cloop.OP_HOLD, name, "", every, dst=off, n=nout * 8)
+    array = (cloop.Op * max(1, len(ops)))(*ops)
+    keep.append(array)
+    return array, len(ops), meta
+
+
+def _c_segment(fn, case: Case, plan: _Plan, insts: dict[str, _Instance], addr: int,
+               log: _Log, chk: Callable, chk_log: Callable) -> Callable[[int, int, int], None]:
+    """``segment(k0, k1, kbase)`` on the C loop: it runs until a call returns a status other
+    than OK or an error is logged; that status or error is then handled exactly as the Python
+    loop handles it (a warning noted, the loop resumed after that call; anything else
+    raised)."""
+    from . import cloop
+
+    keep: list = []
+    ops, nops, meta = _loop_ops(case, plan, insts, keep)
+    exp = case.experiment
+    row_bytes = plan.ncols * 8
+    stop = cloop.Stop()
+    stop_p = ctypes.addressof(stop)
+    flag_p = ctypes.addressof(log.flag)
+    ops_p = ctypes.addressof(ops)
+    start, h = exp.start, exp.step
+
+    def segment(k0: int, k1: int, kbase: int, _keep=keep) -> None:
+        k, j = k0, 0
+        while k < k1:
+            if not fn(ops_p, nops, k, j, k1, kbase, addr, row_bytes, start, h, flag_p, stop_p):
+                return
+            k, j, status = stop.k, stop.op, stop.status
+            name, fname = meta[j]
+            if status:
+                chk(status, k, name, fname)         # returns only for a warning
+            if log.errors:
+                chk_log(k, name, fname)             # raises
+            log.flag.value = 0
+            j += 1
+            if j == nops:
+                k, j = k + 1, 0
+    return segment
+
+
 def run_case(case: Case, *, csv_path: Path | None = None, algorithm: str | None = None,
              progress: Callable[[int, int], None] | None = None, keep: bool = True,
              chunk: int = CHUNK) -> RunResult:
@@ -658,9 +752,15 @@ def run_case(case: Case, *, csv_path: Path | None = None, algorithm: str | None 
 
         ns = {"START": exp.start, "H": exp.step, "ADDR": addr, "memmove": ctypes.memmove,
               "chk": chk, "ERR": log.errors, "chk_log": chk_log}
-        src = _loop_source(case, algorithm, plan, insts, ns)
-        exec(compile(src, f"<master loop {case.name}>", "exec"), ns)
-        segment = ns["segment"]
+        from . import cloop
+        compiled = cloop.load()
+        if compiled is not None:
+            log.flag.value = 1 if log.errors else 0
+            segment = _c_segment(compiled, case, plan, insts, addr, log, chk, chk_log)
+        else:
+            src = _loop_source(case, algorithm, plan, insts, ns)
+            exec(compile(src, f"<master loop {case.name}>", "exec"), ns)
+            segment = ns["segment"]
 
         t_loop = _time.perf_counter()
         c_loop = _time.process_time()
@@ -703,4 +803,5 @@ def run_case(case: Case, *, csv_path: Path | None = None, algorithm: str | None 
     return RunResult(case, algorithm, columns, data, n_steps,
                      _time.perf_counter() - t_wall, loop_time,
                      {n: c.fmu.guid for n, c in case.components.items()},
-                     delay_warnings + log.warnings, loop_cpu, delays)
+                     delay_warnings + log.warnings, loop_cpu, delays,
+                     "c" if compiled is not None else "python")
