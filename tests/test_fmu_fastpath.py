@@ -139,3 +139,46 @@ def test_no_invalid_memory_access_when_the_host_exits(project_fmu_dir, tmp_path)
     bad = [b for b in re.split(r"^==\d+== ?$", r.stderr, flags=re.M)
            if "Invalid" in b and "binaries/linux64" in b]
     assert not bad, "".join(bad)[:3000]
+
+
+def test_ctrl_c_inside_an_fmu_interrupts_eha_run(project_fmu_dir, tmp_path):
+    """A Ctrl-C that lands in the slave's Python code during a fast call loses that instance
+    (fmi2Fatal, as in PythonFMU), but the shim raises the interrupt again in the host: eha run
+    stops with exit status 130 ("interrupted") instead of failing the case and going on."""
+    import signal
+    import time
+    _native(project_fmu_dir, "EhaPlant")
+    scenario = tmp_path / "long.toml"
+    scenario.write_text("""name = "long"
+[experiment]
+stop = 600.0
+step = 1e-3
+[components.plant]
+fmu = "EhaPlant"
+inputs = { omega = 0.0, F_load = 0.0 }
+record = ["x"]
+[study]
+case_name = "{plant}"
+[study.factors.plant.a]
+components.plant.inputs = { omega = 0.0, F_load = 0.0 }
+[study.factors.plant.b]
+components.plant.inputs = { omega = 1.0, F_load = 0.0 }
+""")
+    out = tmp_path / "out"
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.Popen([sys.executable, "-m", "scenarios.cli", "run", str(scenario), "--out",
+                             str(out), "--no-plots", "--jobs", "1", "--fmu-dir",
+                             str(project_fmu_dir), "--no-build"], env=env, cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    csv = out / "a.csv"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if csv.is_file() and csv.stat().st_size > 20000:       # well into the first case
+            break
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, (proc.returncode, stderr[-2000:])
+    assert "interrupted" in stderr and "Fatal" not in stdout + stderr, stderr[-2000:]
+    assert not (out / "b.csv").exists()                         # the second case never ran

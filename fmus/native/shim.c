@@ -499,6 +499,10 @@ static struct {
     const char *(*utf8)(PyObject *);
     void (*incref)(PyObject *);
     void (*decref)(PyObject *);
+    /* optional: a Ctrl-C that reached the slave is handed back to the host */
+    int (*err_matches)(PyObject *);
+    PyObject **exc_interrupt;
+    void (*set_interrupt)(void);
 } api;
 
 static void load_api(void)
@@ -518,6 +522,9 @@ static void load_api(void)
     SYM(err_fetch, "PyErr_Fetch") SYM(repr, "PyObject_Repr") SYM(utf8, "PyUnicode_AsUTF8")
     SYM(incref, "Py_IncRef") SYM(decref, "Py_DecRef")
 #undef SYM
+    *(void **)&api.err_matches = dlsym(RTLD_DEFAULT, "PyErr_ExceptionMatches");
+    *(void **)&api.exc_interrupt = dlsym(RTLD_DEFAULT, "PyExc_KeyboardInterrupt");
+    *(void **)&api.set_interrupt = dlsym(RTLD_DEFAULT, "PyErr_SetInterrupt");
     api.ok = ok;
 }
 
@@ -593,6 +600,11 @@ static void deliver_logs(inst_t *self)
 static fmi2Status fast_fatal(inst_t *self, const char *what, int gil)
 {
     PyObject *type = NULL, *value = NULL, *tb = NULL;
+    /* Ctrl-C while the slave's Python code ran: the instance is lost as in PythonFMU, but the
+     * interrupt is raised again in the host's own Python code (a Python host), so the host
+     * stops as its user asked instead of only seeing an FMU fail */
+    int interrupted = api.err_matches && api.exc_interrupt && api.set_interrupt
+                      && api.err_occurred() && api.err_matches(*api.exc_interrupt);
     api.err_fetch(&type, &value, &tb);
     char text[2048] = "unknown error";
     if (value) {
@@ -615,6 +627,8 @@ static fmi2Status fast_fatal(inst_t *self, const char *what, int gil)
     }
     esc[j] = '\0';
     if (self->cb.logger) self->cb.logger(self->cb.componentEnvironment, self->name, fmi2Fatal, "", esc);
+    /* after the logger (a Python logger would take the interrupt), without the GIL (allowed) */
+    if (interrupted) api.set_interrupt();
     return fmi2Fatal;
 }
 
