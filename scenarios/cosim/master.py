@@ -46,9 +46,15 @@ fmpy's convenience wrappers), reads each component's outputs with one
 ``fmi2GetReal`` per step straight into a row of a preallocated buffer, and
 passes inputs to ``fmi2SetReal`` as pointers into that buffer, laid out so that
 a component's inputs are contiguous whenever possible (no copying). The inner
+loop runs in C (``cloop.c``, compiled on first use, see :mod:`.cloop`): a list of
+operations built from the plan (:func:`_loop_ops`), one ctypes call per chunk of
+steps; it stops right after any call that returns a status other than OK or after
+which an error was logged, and this module handles that exactly as its Python
+loop does. Without a C compiler (or with ``EHA_MASTER_LOOP=python``) the inner
 loop is generated Python source, specialised to the case: no loops over
-components, no dictionary look-ups, one status test per call. The CSV is
-written a chunk of rows at a time and flushed after each chunk.
+components, no dictionary look-ups, one status test per call; the same calls
+and results (tests/test_master.py compares them). The CSV is written a chunk of
+rows at a time and flushed after each chunk.
 
 Errors: any FMI status worse than warning raises :class:`FmiError` naming the
 component, the FMI function, the communication time and the FMU's last log
