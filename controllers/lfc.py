@@ -49,7 +49,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ehaplant.interface import Signal, check_positive, param
-from ehaplant.kernel import compiled_kernel, default_kernel, python_kernel
+from ehaplant.kernel import default_kernel, kernel_named
 from ehaplant.plant import STATE_SCALE
 
 from .base import INPUT_NAMES, NominalPlantParams, SampledController
@@ -196,7 +196,7 @@ class LFC(SampledController):
     def __setstate__(self, state):
         self.__dict__.update(state)
         if "_kernel_name" in state:
-            kernel = (compiled_kernel() if state["_kernel_name"] == "numba" else None) or python_kernel
+            kernel = kernel_named(state["_kernel_name"])
             self._bind(kernel)
             self._P = kernel.pack([float(c) for c in self._P])
             self._atol = kernel.pack([float(c) for c in self._atol])

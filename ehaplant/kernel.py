@@ -1,10 +1,11 @@
 """The plant's numerical kernel: component laws, right-hand side, Jacobian, Rodas4.
 
 Written once, in scalar arithmetic (``ehaplant/kernel_functions.py``), so that the
-same source runs as plain Python (standard library only) and compiled by numba:
-``EHA_KERNEL=auto`` (the default) takes numba when it imports (a core dependency of the
-project) and the Python kernel otherwise, ``python`` or ``numba`` force one
-(:func:`default_kernel`). Vectors of the 4-state model ``[x, v, p1, p2]`` are unrolled
+same source runs as plain Python (standard library only) and compiled by numba; and ported
+line for line to C (``ehaplant/ckernel.c``, :mod:`ehaplant.ckernel`), with the same results
+bit for bit. ``EHA_KERNEL=auto`` (the default) takes the C kernel where it can be had (prebuilt
+in an FMU, or compiled once per machine), else numba or the Python kernel; ``c``, ``numba``
+or ``python`` force one (:func:`default_kernel`). Vectors of the 4-state model ``[x, v, p1, p2]`` are unrolled
 into scalars: that is the fastest form for both.
 
 ``make_kernel(decorate)`` builds the kernel with ``decorate`` applied to every
@@ -33,7 +34,7 @@ import tempfile
 from pathlib import Path
 from types import SimpleNamespace
 
-__all__ = ["make_kernel", "python_kernel", "compiled_kernel", "default_kernel",
+__all__ = ["make_kernel", "python_kernel", "compiled_kernel", "default_kernel", "kernel_named",
            "kernel_choice", "in_native_host", "CHOICES",
            "STATUS_OK", "STATUS_STEP_TOO_SMALL", "STATUS_NONFINITE", "FUNCTIONS", "INDEX"]
 
@@ -145,7 +146,20 @@ def compiled_kernel():
 
 
 #: the values of ``EHA_KERNEL`` (unset or empty means ``auto``)
-CHOICES = ("auto", "python", "numba")
+CHOICES = ("auto", "python", "numba", "c")
+
+
+def c_kernel():
+    """The plant kernel compiled from C (``ehaplant/ckernel.py``), or ``None``."""
+    from .ckernel import c_kernel as load
+    return load()
+
+
+def kernel_named(name: str):
+    """The kernel a state or a pickle names (``"c"``, ``"numba"``, ``"python"``), or the Python
+    kernel (the same results) where that one cannot be had here."""
+    kernel = c_kernel() if name == "c" else compiled_kernel() if name == "numba" else None
+    return kernel or python_kernel
 
 
 def in_native_host() -> bool:
@@ -172,7 +186,7 @@ def kernel_choice() -> str:
     a :class:`ValueError` naming the variable and the fix for anything else."""
     choice = os.environ.get("EHA_KERNEL", "").strip().lower() or "auto"
     if choice not in CHOICES:
-        raise ValueError(f"EHA_KERNEL must be 'python', 'numba' or 'auto', got {choice!r}: "
+        raise ValueError(f"EHA_KERNEL must be 'auto', 'c', 'numba' or 'python', got {choice!r}: "
                          "unset it (auto) or set one of these")
     return choice
 
@@ -188,26 +202,41 @@ def prefer_compiled(on: bool = True) -> None:
 
 
 def default_kernel():
-    """The kernel selected by ``EHA_KERNEL``: ``auto`` (default, also when empty), ``python``
-    or ``numba``.
+    """The kernel selected by ``EHA_KERNEL``: ``auto`` (default, also when empty), ``c``,
+    ``numba`` or ``python`` -- all with the same results.
 
-    ``auto`` is the numba kernel when numba imports (else the Python kernel, the same
-    results) in a process whose owner asked for it with :func:`prefer_compiled` -- the
-    project's own commands (``eha run`` and its workers) do -- and the Python kernel in any
-    other host (an fmpy script, libcosim, a native host). It was chosen so because host
-    processes with the numba kernel aborted at exit (a native host always, a Python host
-    that instantiated and freed the FMUs 15 times in 3 of 12 runs); the cause was PythonFMU's
-    binary releasing its Python state twice at exit, which the native shim now prevents
-    (fmus/native/shim.c; measured after the fix: 0 of 8 native-host runs and 0 of 10 such
-    Python runs abort). The stock binary (the fallback build) still has it, and numba costs a
-    host about a second of start-up per process, so other hosts still ask for it
-    explicitly (docs/interop.md). ``numba`` fails with a
-    :class:`RuntimeError` naming ``EHA_KERNEL`` when numba is missing; anything else is a
+    ``auto`` is the C kernel (``ehaplant/ckernel.py``: prebuilt in an FMU, else compiled once
+    per machine with the system C compiler) in every host. Without it (no prebuilt library
+    and no compiler), ``auto`` is the numba kernel when numba imports in a process whose
+    owner asked for it with :func:`prefer_compiled` -- the project's own commands (``eha
+    run`` and its workers) do -- and the Python kernel otherwise (numba costs a process about
+    a second of start-up; host processes with numba used to abort at exit, because
+    PythonFMU's binary released its Python state twice, which the native shim now prevents
+    but the stock binary still does: docs/interop.md). ``c`` and ``numba`` fail with a
+    :class:`RuntimeError` naming ``EHA_KERNEL`` when they cannot be had; anything else is a
     :class:`ValueError`.
     """
     choice = kernel_choice()
-    if choice == "python" or (choice == "auto" and (not _prefer_compiled or in_native_host())):
+    if choice == "python":
         return python_kernel
+    if choice in ("auto", "c"):
+        k = c_kernel()
+        if k is not None:
+            return k
+        if choice == "c":
+            raise RuntimeError("EHA_KERNEL=c but the C kernel cannot be had: this FMU carries "
+                               "no prebuilt one and there is no C compiler (cc, gcc or $CC); "
+                               "install one or unset EHA_KERNEL (auto)")
+    if choice == "auto" and (not _prefer_compiled or in_native_host()):
+        return python_kernel
+    k = compiled_kernel()
+    if k is not None:
+        return k
+    if choice == "numba":
+        raise RuntimeError("EHA_KERNEL=numba but numba does not import: install it "
+                           "(pip install numba) or unset EHA_KERNEL (auto: numba when it "
+                           "imports, else the Python kernel)")
+    return python_kernel
     k = compiled_kernel()
     if k is not None:
         return k

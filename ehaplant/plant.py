@@ -93,11 +93,10 @@ class Plant(CoreBase):
         return state
 
     def __setstate__(self, state):
-        from .kernel import compiled_kernel, python_kernel
+        from .kernel import kernel_named
 
         state = dict(state)
-        name = state["kernel"]
-        state["kernel"] = (compiled_kernel() if name == "numba" else None) or python_kernel
+        state["kernel"] = kernel_named(state["kernel"])
         self.__dict__.update(state)
         self._pack()  # the kernel's own form of the constants (the kernel may differ)
 

@@ -43,10 +43,16 @@ def _module_name(name: str) -> str:
     return f"ehacosim_{name}"
 
 
+#: what of the packages goes into an FMU: the Python sources and the C sources (the plant's
+#: C kernel, compiled into the FMU at build time, see _stage)
+_PATTERNS = ("*.py", "*.c")
+
+
 def _package_files() -> list[Path]:
     files = []
     for pkg in PACKAGES:
-        files += sorted(p for p in (ROOT / pkg).rglob("*.py") if "__pycache__" not in p.parts)
+        files += sorted(p for pattern in _PATTERNS for p in (ROOT / pkg).rglob(pattern)
+                        if "__pycache__" not in p.parts)
     return files
 
 
@@ -69,13 +75,20 @@ def _stage(tmp: Path, name: str) -> tuple[Path, list[Path]]:
     staged = []
     for pkg in PACKAGES:
         dst = tmp / "pkgs" / pkg
-        for src in sorted((ROOT / pkg).rglob("*.py")):
+        for src in sorted(p for pattern in _PATTERNS for p in (ROOT / pkg).rglob(pattern)):
             if "__pycache__" in src.parts:
                 continue
             target = dst / src.relative_to(ROOT / pkg)
             target.parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(src, target)
         staged.append(dst)
+    # the plant's C kernel, prebuilt: a host needs no compiler for it (without a compiler
+    # here the FMU compiles it where it runs, if it can, else runs the Python kernel)
+    from ehaplant import ckernel
+    try:
+        ckernel.compile_library(tmp / "pkgs" / "ehaplant" / ckernel.LIBRARY)
+    except RuntimeError:
+        pass
     return script, staged
 
 

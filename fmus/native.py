@@ -111,10 +111,10 @@ def host_requirements() -> dict:
         "home": sys.base_prefix,
         "executable": sys.executable,
         "modules": "",                       # the FMUs need only the standard library
-        "optional_modules": ("numba (and its numpy): used for EHA_KERNEL=numba in the host's "
-                             "environment (and by eha run, whose default EHA_KERNEL=auto takes "
-                             "them when they import); any other host runs the standard-library "
-                             "kernel by default, with the same results"),
+        "optional_modules": ("numba (and its numpy): only for EHA_KERNEL=numba in the host's "
+                             "environment; by default the plant's kernel runs from the C "
+                             "library the FMU carries (resources/ehaplant/_ckernel.so), else "
+                             "the standard-library kernel, with the same results"),
         "binary": "",                        # filled per FMU by make_native
         "note": ("A Python host (fmpy, libcosimpy, ecospy) must run CPython >= 'requires' (with the "
                  "'optional_modules' where they import); a native host needs nothing: the FMU loads 'libpython' and starts it "

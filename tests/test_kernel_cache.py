@@ -128,42 +128,46 @@ def test_the_kernel_choice(monkeypatch):
     for value in (" python ", "PYTHON"):
         monkeypatch.setenv("EHA_KERNEL", value)
         assert K.default_kernel() is python_kernel
-    # unset or empty is auto: numba when it imports in a process that prefers it (eha's
-    # own commands call prefer_compiled), the Python kernel in any other host
-    compiled = K.compiled_kernel()
-    monkeypatch.setattr(K, "_prefer_compiled", False)
-    for value in ("", " auto "):
-        monkeypatch.setenv("EHA_KERNEL", value)
-        assert K.kernel_choice() == "auto"
-        assert K.default_kernel() is python_kernel
-    K.prefer_compiled()
-    for value in ("", " auto "):
-        monkeypatch.setenv("EHA_KERNEL", value)
-        assert K.default_kernel() is (compiled or python_kernel)
+    # unset or empty is auto: the C kernel in every host where it can be had
+    c = K.c_kernel()
+    for prefer in (False, True):
+        monkeypatch.setattr(K, "_prefer_compiled", prefer)
+        for value in ("", " auto ", "c", " C "):
+            monkeypatch.setenv("EHA_KERNEL", value)
+            assert K.kernel_choice() in ("auto", "c")
+            assert K.default_kernel() is (c or python_kernel)
     monkeypatch.delenv("EHA_KERNEL")
-    assert K.default_kernel() is (compiled or python_kernel)
+    assert K.default_kernel() is (c or python_kernel)
+    monkeypatch.setattr(K, "_prefer_compiled", False)
+    compiled = K.compiled_kernel()
     if compiled is not None:                      # numba asked for: in any host
         monkeypatch.setenv("EHA_KERNEL", "numba")
-        K.prefer_compiled(False)
         assert K.default_kernel() is compiled
     monkeypatch.setenv("EHA_KERNEL", "fortran")
-    with pytest.raises(ValueError, match="EHA_KERNEL must be 'python', 'numba' or 'auto'"):
+    with pytest.raises(ValueError, match="EHA_KERNEL must be 'auto', 'c', 'numba' or 'python'"):
         K.default_kernel()
 
 
-def test_auto_is_python_in_a_native_host_and_without_numba(monkeypatch):
-    """auto takes the Python kernel where the numba kernel cannot be had or is not asked for
-    (a native host); numba asked for explicitly without numba is an error that names
-    EHA_KERNEL and the fix."""
+def test_without_the_c_kernel_auto_is_numba_in_eha_and_python_elsewhere(monkeypatch):
+    """No prebuilt C kernel and no compiler: auto takes numba where eha asked for it
+    (prefer_compiled) and not in a native host, else the Python kernel; c or numba asked for
+    explicitly but not to be had is an error that names EHA_KERNEL and the fix."""
     from ehaplant import kernel as K
     assert not K.in_native_host()                 # pytest runs in a Python process
-    monkeypatch.setattr(K, "_prefer_compiled", True)
-    monkeypatch.setattr(K, "in_native_host", lambda: True)
+    monkeypatch.setattr(K, "c_kernel", lambda: None)
     monkeypatch.setenv("EHA_KERNEL", "auto")
+    monkeypatch.setattr(K, "_prefer_compiled", False)
     assert K.default_kernel() is python_kernel
+    monkeypatch.setattr(K, "_prefer_compiled", True)
+    assert K.default_kernel() is (K.compiled_kernel() or python_kernel)
+    monkeypatch.setattr(K, "in_native_host", lambda: True)
+    assert K.default_kernel() is python_kernel
+    monkeypatch.setenv("EHA_KERNEL", "c")
+    with pytest.raises(RuntimeError, match="EHA_KERNEL=c but the C kernel cannot be had.*"
+                                           "unset EHA_KERNEL"):
+        K.default_kernel()
     monkeypatch.setattr(K, "compiled_kernel", lambda: None)
     monkeypatch.setattr(K, "in_native_host", lambda: False)
-    assert K.default_kernel() is python_kernel
     monkeypatch.setenv("EHA_KERNEL", "numba")
     with pytest.raises(RuntimeError, match="EHA_KERNEL=numba but numba does not import: "
                                            "install it .*or unset EHA_KERNEL"):

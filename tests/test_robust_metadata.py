@@ -77,9 +77,12 @@ def test_a_hostile_model_name_never_runs(good, tmp_path, capsys):
     assert len(rows) == 1 + 6, rows                     # header and t = 0 … 0.05: it ran
 
 
-def test_the_generated_loop_holds_no_name(good, tmp_path):
-    """The loop's source is made of indices: neither a component nor a model name is in it."""
+def test_the_generated_loop_holds_no_name(good, tmp_path, monkeypatch):
+    """The Python loop's source (the master's loop where there is no C compiler) is made of
+    indices: neither a component nor a model name is in it. (The compiled loop executes no
+    generated source.)"""
     from scenarios.cosim import master
+    monkeypatch.setenv("EHA_MASTER_LOOP", "python")
     from scenarios.scenario.loader import load_scenario
 
     fmu = tmp_path / "RbmSource.fmu"

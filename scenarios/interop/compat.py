@@ -288,8 +288,8 @@ def _host_text(fmu_path: Path) -> str:
             f"`LD_PRELOAD`,\n`PYTHONHOME` or `PYTHONPATH`. A Python host must run CPython >= "
             f"{host.get('requires')}. numba (with numpy) is needed only for the\nnumba "
             f"kernel, in the environment of `{host.get('executable')}` (a native host) or of the "
-            f"Python host;\nthe FMU takes it for `EHA_KERNEL=numba` (the default `auto` takes the "
-            f"standard-library kernel, same results).\n"
+            f"Python host;\nthe FMU takes it for `EHA_KERNEL=numba` (the default `auto` runs the "
+            f"C kernel the FMU carries, same results).\n"
             f"On another machine, install that CPython, point `libpython`, `home` and `executable` "
             f"in `resources/host.json`\nat a local CPython {minor}, or rebuild the FMU with "
             f"`eha build`; see `docs/interop.md` of the project.")
