@@ -106,12 +106,22 @@ def _bind(lib, name, *doubles_then_pointers):
 
 
 class Packed(tuple):
-    """The C kernel's ``P`` and ``atol``: the values (a tuple, which a copy or a pickle keeps
-    as a plain tuple: the cores pack again after a restore), a C copy of them at ``addr``
-    and a result buffer of its own (``out``, at ``oaddr``). Standard library only."""
+    """The C kernel's ``P`` and ``atol``: the values (a tuple), a C copy of them at ``addr``
+    and a result buffer of its own (``out``, at ``oaddr``). A copy or a pickle is packed
+    anew (its own buffers). Standard library only."""
 
     def __reduce__(self):
-        return tuple, (tuple(self),)
+        return packed, (tuple(self),)
+
+
+def packed(values) -> Packed:
+    """``values`` as the C kernel's ``P`` or ``atol`` (the kernel's ``pack``)."""
+    a = Packed(float(v) for v in values)
+    a.data = (_D * max(1, len(a)))(*a)
+    a.addr = ctypes.addressof(a.data)
+    a.out = (_D * 16)()
+    a.oaddr = ctypes.addressof(a.out)
+    return a
 
 
 def _make(lib) -> SimpleNamespace:
@@ -121,14 +131,6 @@ def _make(lib) -> SimpleNamespace:
     n = lib.eha_n_constants()
     if n != K.INDEX.N:
         raise RuntimeError(f"the C kernel has {n} constants, the Python kernel {K.INDEX.N}")
-
-    def pack(values):
-        a = Packed(float(v) for v in values)
-        a.data = (_D * max(1, len(a)))(*a)
-        a.addr = ctypes.addressof(a.data)
-        a.out = (_D * 16)()
-        a.oaddr = ctypes.addressof(a.out)
-        return a
 
     d12 = [_D] * 10 + [_VP, _VP, _VP]
     c_adv = _bind(lib, "eha_advance", *d12)
@@ -195,7 +197,7 @@ def _make(lib) -> SimpleNamespace:
                            solve=py.solve, pocv=pocv, relief=relief, friction=friction,
                            end_stop=end_stop, bulk_modulus=bulk_modulus, rhs=rhs, jac=jac,
                            rodas_step=rodas_step, advance=advance,
-                           advance_outputs=advance_outputs, gammas=gammas, pack=pack,
+                           advance_outputs=advance_outputs, gammas=gammas, pack=packed,
                            name="c", module=None, library=lib)
 
 

@@ -104,7 +104,7 @@ def test_the_kernel_is_named(two_runs):
 
 
 @pytest.mark.parametrize("value, words", [
-    ("bogus", ("EHA_KERNEL must be 'python', 'numba' or 'auto', got 'bogus'", "unset it")),
+    ("bogus", ("EHA_KERNEL must be 'auto', 'c', 'numba' or 'python', got 'bogus'", "unset it")),
     ("numba", ("EHA_KERNEL=numba but numba does not import", "pip install numba",
                "unset EHA_KERNEL")),
 ])
