@@ -224,19 +224,12 @@ def default_kernel():
         if k is not None:
             return k
         if choice == "c":
-            raise RuntimeError("EHA_KERNEL=c but the C kernel cannot be had: this FMU carries "
-                               "no prebuilt one and there is no C compiler (cc, gcc or $CC); "
-                               "install one or unset EHA_KERNEL (auto)")
+            raise RuntimeError("EHA_KERNEL=c but the C kernel cannot be had: there is no "
+                               "prebuilt library (an FMU built by eha build carries one) and no "
+                               "C compiler (cc, gcc or $CC); install one or unset EHA_KERNEL "
+                               "(auto)")
     if choice == "auto" and (not _prefer_compiled or in_native_host()):
         return python_kernel
-    k = compiled_kernel()
-    if k is not None:
-        return k
-    if choice == "numba":
-        raise RuntimeError("EHA_KERNEL=numba but numba does not import: install it "
-                           "(pip install numba) or unset EHA_KERNEL (auto: numba when it "
-                           "imports, else the Python kernel)")
-    return python_kernel
     k = compiled_kernel()
     if k is not None:
         return k
