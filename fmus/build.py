@@ -85,11 +85,27 @@ def _stage(tmp: Path, name: str) -> tuple[Path, list[Path]]:
     # the plant's C kernel, prebuilt: a host needs no compiler for it (without a compiler
     # here the FMU compiles it where it runs, if it can, else runs the Python kernel)
     from ehaplant import ckernel
-    try:
-        ckernel.compile_library(tmp / "pkgs" / "ehaplant" / ckernel.LIBRARY)
-    except RuntimeError:
-        pass
+    library = _ckernel_library()
+    if library is not None:
+        (tmp / "pkgs" / "ehaplant" / ckernel.LIBRARY).write_bytes(library)
     return script, staged
+
+
+_ckernel_cache: dict[bytes, bytes | None] = {}
+
+
+def _ckernel_library() -> bytes | None:
+    """The C kernel's shared library, compiled once per process and source (None without a
+    compiler)."""
+    from ehaplant import ckernel
+    key = ckernel.SOURCE.read_bytes()
+    if key not in _ckernel_cache:
+        with tempfile.TemporaryDirectory(prefix="eha_ckernel_") as tmp:
+            try:
+                _ckernel_cache[key] = ckernel.compile_library(Path(tmp) / ckernel.LIBRARY).read_bytes()
+            except RuntimeError:
+                _ckernel_cache[key] = None
+    return _ckernel_cache[key]
 
 
 def _model_identifier(md: bytes) -> str:
