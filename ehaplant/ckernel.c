@@ -2,7 +2,16 @@
  * same order, so the results are the Python kernel's bit for bit; compile without
  * floating-point contraction: -ffp-contract=off). ehaplant/ckernel.py compiles and loads
  * it; see there for the calling convention: every function takes the packed constants P
- * (N_CONSTANTS doubles, then a scratch area) and writes its results to `out`. */
+ * (N_CONSTANTS doubles, then a scratch area) and writes its results to `out`.
+ *
+ * Compiled with -DEHA_PYTHON_MODULE (and Python's headers) the same library is also a
+ * CPython extension module, `_ckernel`, of the stable ABI (3.11 and later): the functions
+ * of the section at the end take Python floats and return tuples, without ctypes' cost per
+ * call. */
+#ifdef EHA_PYTHON_MODULE
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#endif
 #include <math.h>
 
 enum {
@@ -407,3 +416,110 @@ EXPORT void eha_end_stop(double x, double v, const double *P, double *out)
 }
 
 EXPORT int eha_n_constants(void) { return N_CONSTANTS; }
+
+#ifdef EHA_PYTHON_MODULE
+/* ------------------------------------------------------------------ the extension module
+ * Each function takes the Python kernel's arguments: the doubles, then (advance and
+ * advance_outputs) atol, then P; atol and P are the kernel's packed tuples, whose C copy
+ * is at their attribute `addr`. It returns the Python kernel's tuple: floats, with the
+ * step counts and the status of advance/advance_outputs (positions 5-7) as ints. */
+static PyObject *str_addr;
+
+static const double *packed_data(PyObject *obj, const char *fn, const char *what)
+{
+    PyObject *a = PyObject_GetAttr(obj, str_addr);
+    if (a == NULL) {
+        PyErr_Format(PyExc_TypeError, "%s: %s must come from this kernel's pack()", fn, what);
+        return NULL;
+    }
+    const double *p = (const double *)PyLong_AsVoidPtr(a);
+    Py_DECREF(a);
+    return p;
+}
+
+static int unpack(PyObject *const *args, Py_ssize_t nargs, int ndoubles, int with_atol,
+                  const char *fn, double *a, const double **atol, const double **P)
+{
+    Py_ssize_t want = ndoubles + with_atol + 1;
+    if (nargs != want) {
+        PyErr_Format(PyExc_TypeError, "%s() takes %zd arguments (%zd given)", fn, want, nargs);
+        return 0;
+    }
+    for (int i = 0; i < ndoubles; i++) {
+        a[i] = PyFloat_AsDouble(args[i]);
+        if (a[i] == -1.0 && PyErr_Occurred())
+            return 0;
+    }
+    if (with_atol && (*atol = packed_data(args[ndoubles], fn, "atol")) == NULL)
+        return 0;
+    return (*P = packed_data(args[nargs - 1], fn, "P")) != NULL;
+}
+
+/* the tuple of out[0 .. n-1]; positions first_int .. last_int as ints */
+static PyObject *result(const double *out, int n, int first_int, int last_int)
+{
+    PyObject *t = PyTuple_New(n);
+    if (t == NULL)
+        return NULL;
+    for (int i = 0; i < n; i++) {
+        PyObject *x = (i >= first_int && i <= last_int) ? PyLong_FromLong((long)out[i])
+                                                        : PyFloat_FromDouble(out[i]);
+        if (x == NULL) {
+            Py_DECREF(t);
+            return NULL;
+        }
+        PyTuple_SetItem(t, i, x);
+    }
+    return t;
+}
+
+#define WRAP(NAME, NDOUBLES, ATOL, NOUT, FIRST_INT, LAST_INT, CALL)                          \
+    static PyObject *py_##NAME(PyObject *self, PyObject *const *args, Py_ssize_t nargs)      \
+    {                                                                                         \
+        double a[12], out[16];                                                                \
+        const double *atol = NULL, *P = NULL;                                                 \
+        (void)self;                                                                           \
+        if (!unpack(args, nargs, NDOUBLES, ATOL, #NAME, a, &atol, &P))                        \
+            return NULL;                                                                      \
+        CALL;                                                                                 \
+        return result(out, NOUT, FIRST_INT, LAST_INT);                                        \
+    }
+
+WRAP(advance, 10, 1, 8, 5, 7,
+     advance(a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], a[8], a[9], atol, P, out))
+WRAP(advance_outputs, 10, 1, 12, 5, 7,
+     eha_advance_outputs(a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], a[8], a[9], atol, P, out))
+WRAP(gammas, 4, 0, 4, -1, -1, eha_gammas(a[0], a[1], a[2], a[3], P, out))
+WRAP(rhs, 6, 0, 4, -1, -1, rhs(a[0], a[1], a[2], a[3], a[4], a[5], P, out))
+WRAP(jac, 6, 0, 12, -1, -1, jac(a[0], a[1], a[2], a[3], a[4], a[5], P, out))
+WRAP(rodas_step, 7, 0, 8, -1, -1, rodas_step(a[0], a[1], a[2], a[3], a[4], a[5], a[6], P, out))
+WRAP(bulk_modulus, 1, 0, 2, -1, -1, bulk_modulus(a[0], P, &out[0], &out[1]))
+WRAP(friction, 1, 0, 2, -1, -1, friction(a[0], P, &out[0], &out[1]))
+WRAP(pocv, 2, 0, 3, -1, -1, pocv(a[0], a[1], P, &out[0], &out[1], &out[2]))
+WRAP(relief, 1, 0, 2, -1, -1, relief(a[0], P, &out[0], &out[1]))
+WRAP(end_stop, 2, 0, 3, -1, -1, end_stop(a[0], a[1], P, &out[0], &out[1], &out[2]))
+
+#define METHOD(NAME) {#NAME, (PyCFunction)(void (*)(void))py_##NAME, METH_FASTCALL, NULL}
+static PyMethodDef methods[] = {
+    METHOD(advance), METHOD(advance_outputs), METHOD(gammas), METHOD(rhs), METHOD(jac),
+    METHOD(rodas_step), METHOD(bulk_modulus), METHOD(friction), METHOD(pocv), METHOD(relief),
+    METHOD(end_stop), {NULL, NULL, 0, NULL}
+};
+
+static struct PyModuleDef module = {
+    PyModuleDef_HEAD_INIT, "_ckernel", "The plant kernel in C (ehaplant/ckernel.c).", -1,
+    methods, NULL, NULL, NULL, NULL
+};
+
+PyMODINIT_FUNC PyInit__ckernel(void)
+{
+    if (str_addr == NULL && (str_addr = PyUnicode_InternFromString("addr")) == NULL)
+        return NULL;
+    PyObject *m = PyModule_Create(&module);
+    if (m != NULL && PyModule_AddIntConstant(m, "N_CONSTANTS", N_CONSTANTS) < 0) {
+        Py_DECREF(m);
+        return NULL;
+    }
+    return m;
+}
+#endif

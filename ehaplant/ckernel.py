@@ -7,10 +7,14 @@
    build time), so a host needs no compiler;
 2. ``ckernel-<hash>.so`` in the user's cache folder (``$XDG_CACHE_HOME/eha-cosim``, default
    ``~/.cache/eha-cosim``), compiled there on first use with the system C compiler
-   (``$CC``, ``cc`` or ``gcc``; about 0.3 s) — the file name carries the hash of the
+   (``$CC``, ``cc`` or ``gcc``; about 0.3 s) -- the file name carries the hash of the
    source, the compiler and the flags;
 
-and returns ``None`` when neither can be had (the Python or numba kernel then). The
+and returns ``None`` when neither can be had (the Python or numba kernel then). Where
+Python's headers are installed, the library is compiled as a CPython extension module of
+the stable ABI too (any CPython >= 3.11 imports it) and the kernel's functions are the
+module's (about 0.2 µs per call); without them, or where the import fails, the same C
+functions are called through ctypes (about 2 µs more per call, the same results). The
 functions take the same arguments as the Python kernel's and return the same tuples; ``P``
 and ``atol`` must come from this kernel's ``pack``: a tuple of the values that also holds a C
 copy of them and a result buffer of its own (each core packs its own constants, so two
@@ -20,14 +24,18 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import importlib.util
 import os
 import shutil
 import subprocess
+import sys
+import sysconfig
 import tempfile
 from pathlib import Path
 from types import SimpleNamespace
 
-__all__ = ["c_kernel", "compile_library", "SOURCE", "CFLAGS", "LIBRARY"]
+__all__ = ["c_kernel", "ctypes_kernel", "compile_library", "python_flags", "SOURCE", "CFLAGS",
+           "LIBRARY"]
 
 SOURCE = Path(__file__).with_name("ckernel.c")
 #: the prebuilt library an FMU carries next to this file
@@ -47,8 +55,20 @@ def _compiler() -> str | None:
     return None
 
 
-def compile_library(target: Path, cc: str | None = None) -> Path:
-    """Compile ``ckernel.c`` into ``target`` (atomically); ``RuntimeError`` if it cannot."""
+def python_flags() -> tuple[str, ...]:
+    """The flags that make the library a CPython extension module of the stable ABI (3.11),
+    or ``()`` where this Python's headers are not installed (or it is not CPython)."""
+    include = sysconfig.get_path("include")
+    if sys.implementation.name != "cpython" or not include \
+            or not os.path.isfile(os.path.join(include, "Python.h")):
+        return ()
+    return ("-DEHA_PYTHON_MODULE", "-DPy_LIMITED_API=0x030B0000", "-I" + include)
+
+
+def compile_library(target: Path, cc: str | None = None, python: bool = True) -> Path:
+    """Compile ``ckernel.c`` into ``target`` (atomically): also an extension module where
+    ``python`` and :func:`python_flags` allow (a plain library where that compile fails);
+    ``RuntimeError`` if it cannot be compiled at all."""
     cc = cc or _compiler()
     if cc is None:
         raise RuntimeError("no C compiler ($CC, cc or gcc) to build the C kernel")
@@ -57,9 +77,13 @@ def compile_library(target: Path, cc: str | None = None) -> Path:
     fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=".ckernel-", suffix=".so")
     os.close(fd)
     try:
-        proc = subprocess.run([cc, *CFLAGS, "-o", tmp, str(SOURCE), "-lm"], capture_output=True,
-                              text=True, timeout=120)
-        if proc.returncode != 0:
+        flag_sets = ([python_flags()] if python and python_flags() else []) + [()]
+        for extra in flag_sets:
+            proc = subprocess.run([cc, *CFLAGS, *extra, "-o", tmp, str(SOURCE), "-lm"],
+                                  capture_output=True, text=True, timeout=120)
+            if proc.returncode == 0:
+                break
+        else:
             raise RuntimeError(f"compiling {SOURCE} failed:\n{proc.stderr[-2000:]}")
         os.replace(tmp, target)
     finally:
@@ -84,7 +108,7 @@ def _library() -> ctypes.CDLL | None:
     if cc is None or not SOURCE.is_file():
         return None
     key = hashlib.sha256(SOURCE.read_bytes() + b"\0" + cc.encode() + b"\0"
-                         + " ".join(CFLAGS).encode()).hexdigest()[:16]
+                         + " ".join(CFLAGS + python_flags()).encode()).hexdigest()[:16]
     for folder in (_cache_root(), None):
         try:
             if folder is None:                 # no writable cache folder: this process only
@@ -96,6 +120,18 @@ def _library() -> ctypes.CDLL | None:
         except (OSError, RuntimeError, subprocess.SubprocessError):
             continue
     return None
+
+
+def _extension(path: str):
+    """The library at ``path`` imported as the extension module ``_ckernel``, or ``None``
+    (compiled without Python's headers, or not importable by this Python)."""
+    try:
+        spec = importlib.util.spec_from_file_location("_ckernel", path)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+    except (ImportError, OSError):
+        return None
+    return module
 
 
 def _bind(lib, name, *doubles_then_pointers):
@@ -124,7 +160,9 @@ def packed(values) -> Packed:
     return a
 
 
-def _make(lib) -> SimpleNamespace:
+def _make(lib, ext=None) -> SimpleNamespace:
+    """The kernel's namespace: the functions of the extension module ``ext`` where it is
+    given, else ctypes calls into ``lib`` (the same C functions)."""
     from . import kernel as K
 
     py = K.python_kernel
@@ -192,19 +230,32 @@ def _make(lib) -> SimpleNamespace:
         c_stop(x, v, P.addr, P.oaddr)
         return tuple(P.out[:3])
 
-    # the three that take no P are the Python kernel's (they are internal to the C code)
+    functions = dict(pocv=pocv, relief=relief, friction=friction, end_stop=end_stop,
+                     bulk_modulus=bulk_modulus, rhs=rhs, jac=jac, rodas_step=rodas_step,
+                     advance=advance, advance_outputs=advance_outputs, gammas=gammas)
+    if ext is not None:
+        if ext.N_CONSTANTS != K.INDEX.N:
+            raise RuntimeError(f"the C kernel's module has {ext.N_CONSTANTS} constants, the "
+                               f"Python kernel {K.INDEX.N}")
+        functions = {name: getattr(ext, name) for name in functions}
+    # the four that take no P are the Python kernel's (they are internal to the C code)
     return SimpleNamespace(orifice=py.orifice, smooth_step=py.smooth_step, lu=py.lu,
-                           solve=py.solve, pocv=pocv, relief=relief, friction=friction,
-                           end_stop=end_stop, bulk_modulus=bulk_modulus, rhs=rhs, jac=jac,
-                           rodas_step=rodas_step, advance=advance,
-                           advance_outputs=advance_outputs, gammas=gammas, pack=packed,
-                           name="c", module=None, library=lib)
+                           solve=py.solve, **functions, pack=packed, name="c", module=None,
+                           library=lib, binding="ctypes" if ext is None else "extension")
 
 
 def c_kernel() -> SimpleNamespace | None:
-    """The C kernel, or ``None`` when there is neither a prebuilt library nor a compiler."""
+    """The C kernel, or ``None`` when there is neither a prebuilt library nor a compiler:
+    the extension module's functions where the library is one, else ctypes calls."""
     if not _loaded:
         lib = _library()
-        _loaded.append(_make(lib) if lib is not None else None)
+        _loaded.append(_make(lib, _extension(lib._name)) if lib is not None else None)
     return _loaded[0]
+
+
+def ctypes_kernel() -> SimpleNamespace | None:
+    """The C kernel's functions called through ctypes (the binding where Python's headers
+    are missing), on the library :func:`c_kernel` loaded; for tests and benchmarks."""
+    k = c_kernel()
+    return None if k is None else _make(k.library)
 

@@ -414,6 +414,10 @@ def add_check_parser(sub) -> argparse.ArgumentParser:
 
 # ============================================================================ export
 
+#: ``eha export --format`` values: the keys of ``scenarios.interop.export.FORMATS``, then fmu
+EXPORT_FORMATS = ("ssp", "osp", "fmu")
+
+
 def _cmd_export(args: argparse.Namespace) -> int:
     from .interop.export import FORMATS, export_scenario
     from .interop.ssp import SspError
@@ -532,9 +536,9 @@ def add_export_parser(sub) -> argparse.ArgumentParser:
                "How to run the exports in libcosim, Ecos, fmpy.ssp, OMSimulator and Simulink: "
                "docs/interop.md.")
     p.add_argument("scenario", metavar="SCENARIO", help="scenario file (.toml) or SSP archive (.ssp)")
-    from .interop.export import FORMATS
-
-    p.add_argument("--format", choices=(*FORMATS, "fmu"), default="ssp",
+    # the formats of scenarios.interop.export.FORMATS (not imported here: every command
+    # builds this parser, and only eha export needs the module) and the container FMU
+    p.add_argument("--format", choices=EXPORT_FORMATS, default="ssp",
                    help="ssp: one .ssp archive per case (default); osp: one folder per case "
                         "with OspSystemStructure.xml and the FMUs; fmu: one FMU per case")
     p.add_argument("--out", metavar="DIR", default=None,

@@ -1,5 +1,6 @@
 """The plant kernel compiled from C (ehaplant/ckernel.c): the Python kernel's results bit for
-bit, loaded from the FMU's prebuilt library where it runs, and the default kernel."""
+bit through both bindings (the extension module and ctypes), loaded from the FMU's prebuilt
+library where it runs, and the default kernel."""
 from __future__ import annotations
 
 import copy
@@ -15,19 +16,44 @@ from pathlib import Path
 import pytest
 
 from controllers import FLFC
-from ehaplant import Plant
+from ehaplant import Plant, ckernel
 from ehaplant.kernel import c_kernel, python_kernel
 from ehaplant.params import EhaParams
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(scope="module")
-def ck():
+@pytest.fixture(scope="module", params=["extension", "ctypes"])
+def ck(request):
     k = c_kernel()
     if k is None:
         pytest.skip("no C compiler: the C kernel cannot be built here")
+    if request.param == "ctypes":
+        return ckernel.ctypes_kernel()
+    if k.binding != "extension":
+        pytest.skip("no Python headers here: the C kernel runs through ctypes only")
     return k
+
+
+def test_the_extension_module_is_the_default_binding_where_pythons_headers_are():
+    k = c_kernel()
+    if k is None:
+        pytest.skip("no C compiler: the C kernel cannot be built here")
+    assert k.binding == ("extension" if ckernel.python_flags() else "ctypes")
+    assert ckernel.ctypes_kernel().binding == "ctypes"
+
+
+def test_the_extension_refuses_constants_it_did_not_pack():
+    k = c_kernel()
+    if k is None or k.binding != "extension":
+        pytest.skip("the C kernel's extension module cannot be built here")
+    P = EhaParams().kernel()
+    with pytest.raises(TypeError, match="gammas: P must come from this kernel's pack"):
+        k.gammas(0.0, 0.0, 1e6, 1e6, tuple(P))
+    with pytest.raises(TypeError, match=r"gammas\(\) takes 5 arguments \(4 given\)"):
+        k.gammas(0.0, 0.0, 1e6, k.pack(P))
+    with pytest.raises(TypeError):
+        k.gammas("x", 0.0, 1e6, 1e6, k.pack(P))
 
 
 def test_every_function_is_the_python_kernels_bit_for_bit(ck):
@@ -67,7 +93,15 @@ def test_a_plant_run_is_the_python_kernels_bit_for_bit(ck):
     assert runs["c"][2] > 0                       # the error control rejected steps too
 
 
-def test_plant_and_lfc_on_the_c_kernel_survive_pickle_and_deepcopy(ck, monkeypatch):
+@pytest.fixture(scope="module")
+def default_c():
+    k = c_kernel()
+    if k is None:
+        pytest.skip("no C compiler: the C kernel cannot be built here")
+    return k
+
+
+def test_plant_and_lfc_on_the_c_kernel_survive_pickle_and_deepcopy(default_c, monkeypatch):
     """Restored copies go on on the C kernel exactly as the Python kernel's run does."""
     u = (0.001, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1e6, 1e6)
 
@@ -91,20 +125,22 @@ def test_plant_and_lfc_on_the_c_kernel_survive_pickle_and_deepcopy(ck, monkeypat
 
 def test_an_fmu_carries_the_c_kernel_and_needs_no_compiler(project_fmu_dir, tmp_path):
     """The FMU's own ehaplant (its resources, as a foreign host imports it) loads the prebuilt
-    library with no C compiler on PATH and an empty cache folder."""
+    library with no C compiler on PATH and an empty cache folder, as the extension module
+    where it was built with Python's headers."""
     fmu = project_fmu_dir / "EhaPlant.fmu"
     with zipfile.ZipFile(fmu) as z:
         if "resources/ehaplant/_ckernel.so" not in z.namelist():
             pytest.skip("this FMU was built without a C compiler")
         z.extractall(tmp_path / "fmu")
     code = ("import sys; sys.path.insert(0, sys.argv[1]); from ehaplant import ckernel, kernel;"
-            "k = kernel.default_kernel(); print(k.name, ckernel.__file__, k.library._name)")
+            "k = kernel.default_kernel(); print(k.name, ckernel.__file__, k.library._name, k.binding)")
     env = {"PATH": str(tmp_path / "nothing"), "XDG_CACHE_HOME": str(tmp_path / "cache"),
            "HOME": str(tmp_path)}
     r = subprocess.run([sys.executable, "-c", code, str(tmp_path / "fmu" / "resources")],
                        capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120)
     assert r.returncode == 0, r.stderr[-2000:]
-    name, module, library = r.stdout.split()
+    name, module, library, binding = r.stdout.split()
     assert name == "c" and module.startswith(str(tmp_path / "fmu"))
+    assert binding == ("extension" if ckernel.python_flags() else "ctypes")
     assert library == str(tmp_path / "fmu" / "resources" / "ehaplant" / "_ckernel.so")
     assert not (tmp_path / "cache").exists()     # nothing compiled

@@ -12,6 +12,7 @@ from __future__ import annotations
 import io
 import json
 import stat
+import subprocess
 import sys
 import zipfile
 from pathlib import Path
@@ -521,3 +522,20 @@ def test_export_writes_the_values_the_tools_need(project_fmu_dir):
     # PID has no coupling_delay
     pid = case_to_system(next(c for c in paper.cases if c.name == "sine-PID"))
     assert pid.component("controller").parameter("coupling_delay") is None
+
+
+def test_the_export_formats_of_the_command_line_are_the_exporters():
+    """eha export's --format choices are written out in scenarios/cli.py (so that a run does
+    not import the exporters): the formats of scenarios.interop.export, then the container."""
+    from scenarios.cli import EXPORT_FORMATS
+    from scenarios.interop.export import FORMATS
+    assert EXPORT_FORMATS == (*FORMATS, "fmu")
+
+
+def test_a_run_does_not_import_the_exporters():
+    code = ("import sys; from scenarios import cli; cli.make_parser(); "
+            "print(sorted(m for m in sys.modules if m.startswith('scenarios.interop')))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "[]"
