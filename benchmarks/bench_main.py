@@ -20,8 +20,9 @@ The real-time factor is simulated time / wall time of the process. The CPU colum
 the process and the children it waited for: with ``--jobs`` > 1 the workers are forked by
 multiprocessing's forkserver, which is not waited for, so there it is the main process's
 CPU only (the ``--jobs 1`` runs give the whole CPU time). Goals: warm ≥ 15× on
-2 cores at load ≤ 1, cold within 2× of warm (cold/warm ≤ 2), sine-FLFC ≥ 25×. The machine may
-be shared: every run records the 1-minute load average before and after it and the CPU
+2 cores at load ≤ 1, cold within 2× of warm (cold/warm ≤ 2), sine-FLFC ≥ 25× (checked
+for the case as ``eha run`` reports it and for its whole process, start-up included).
+The machine may be shared: every run records the 1-minute load average before and after it and the CPU
 time of the process and its workers; with ``--rounds N`` the warm runs are repeated in
 interleaved rounds (warm, warm-jobs1, sine-FLFC, …) and the figures are the best (least
 disturbed) and the median. ``--profile`` adds a pyinstrument profile of the warm sine-FLFC
@@ -172,7 +173,10 @@ def main(argv=None) -> int:
     goals = {
         "warm_rtf >= 15": figures["warm_rtf"] >= GOALS["warm_rtf"],
         "cold/warm <= 2": figures["cold_over_warm"] <= GOALS["cold_over_warm"],
-        "sine-FLFC rtf >= 25": figures["sine_flfc_rtf"] >= GOALS["sine_flfc_rtf"],
+        # the case as eha run reports it (summary.json), and its whole process with the
+        # start-up (Python, the imports, the scenario's validation) included
+        "sine-FLFC case rtf >= 25": figures["sine_flfc_case_rtf"] >= GOALS["sine_flfc_rtf"],
+        "sine-FLFC whole process rtf >= 25": figures["sine_flfc_rtf"] >= GOALS["sine_flfc_rtf"],
     }
     print()
     for k, v in figures.items():

@@ -92,11 +92,6 @@ def compile_library(target: Path, cc: str | None = None, python: bool = True) ->
     return target
 
 
-def _cache_root() -> Path:
-    xdg = os.environ.get("XDG_CACHE_HOME", "")
-    return (Path(xdg) if os.path.isabs(xdg) else Path.home() / ".cache") / "eha-cosim"
-
-
 def _library() -> ctypes.CDLL | None:
     prebuilt = Path(__file__).with_name(LIBRARY)
     if prebuilt.is_file():
@@ -109,7 +104,8 @@ def _library() -> ctypes.CDLL | None:
         return None
     key = hashlib.sha256(SOURCE.read_bytes() + b"\0" + cc.encode() + b"\0"
                          + " ".join(CFLAGS + python_flags()).encode()).hexdigest()[:16]
-    for folder in (_cache_root(), None):
+    from .kernel import cache_root
+    for folder in (cache_root(), None):
         try:
             if folder is None:                 # no writable cache folder: this process only
                 folder = Path(tempfile.mkdtemp(prefix="eha-ckernel-"))

@@ -82,7 +82,10 @@ INDEX = SimpleNamespace(N=python_kernel.module.N_CONSTANTS,
 _compiled = None
 
 
-def _cache_root() -> Path:
+def cache_root() -> Path:
+    """The project's cache folder: ``$XDG_CACHE_HOME/eha-cosim`` (an absolute
+    ``XDG_CACHE_HOME``; a relative one is ignored, as the XDG specification says), else
+    ``~/.cache/eha-cosim``. What is cached there is named by the hash of what made it."""
     xdg = os.environ.get("XDG_CACHE_HOME", "")
     return (Path(xdg) if os.path.isabs(xdg) else Path.home() / ".cache") / "eha-cosim"
 
@@ -94,7 +97,7 @@ def stable_source() -> Path | None:
     rewritten (its time stamp is part of numba's cache key)."""
     data = _SOURCE.read_bytes()
     try:
-        folder = _cache_root() / f"kernel-{hashlib.sha256(data).hexdigest()[:16]}"
+        folder = cache_root() / f"kernel-{hashlib.sha256(data).hexdigest()[:16]}"
         target = folder / _SOURCE.name
         if target.is_file() and target.read_bytes() == data:
             return target

@@ -17,6 +17,8 @@ import subprocess
 import tempfile
 from pathlib import Path
 
+from ehaplant.kernel import cache_root
+
 __all__ = ["load", "Op", "Stop", "OP_COPY", "OP_SET", "OP_DO", "OP_GET", "OP_HOLD", "ENV"]
 
 SOURCE = Path(__file__).with_name("cloop.c")
@@ -47,11 +49,6 @@ def _compiler() -> str | None:
     return None
 
 
-def _cache_dir() -> Path:
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "eha-cosim"
-
-
 def _build(cc: str, target: Path) -> None:
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=".cloop-", suffix=".so")
@@ -77,7 +74,7 @@ def load():
     if key in _loaded:
         return _loaded[key]
     fn = None
-    for folder in (_cache_dir(), None):
+    for folder in (cache_root(), None):
         try:
             if folder is None:                    # the cache folder is not writable
                 folder = Path(tempfile.mkdtemp(prefix="eha-cloop-"))

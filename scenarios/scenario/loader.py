@@ -36,8 +36,8 @@ from ..model.archive import archive_file_problem
 from ..model.fmu import project_fmu_dir, project_models, read_fmu_info
 from ..model.text import (_ONE_LINE, _clip, _finite_number, _is_number, _key, _name, _names, _ref,
                           _show, _typename)
-from . import schema
-from .schema import FIGURE_KINDS
+from . import verdicts
+from .vocabulary import FIGURE_KINDS, INVALID
 from .tomlscan import _toml_problem
 
 __all__ = ["ScenarioError", "Variable", "FmuInfo", "Experiment", "Component", "Connection",
@@ -279,7 +279,7 @@ def load_scenario(path: str | Path, *, fmu_dir: Path | None = None,
     sha256 = hashlib.sha256(raw).hexdigest()
 
     # ---- the structure (keys, types, ranges): the declarative schema
-    found, data = schema.validated(data)
+    found, data = verdicts.validated(data, sha256)
     for p, message in found:
         probs.add(_key(p), message)
     base_origin: dict[tuple, tuple] = {}
@@ -419,7 +419,7 @@ def load_scenario(path: str | Path, *, fmu_dir: Path | None = None,
 
 def _check_structure(doc: _Doc, file: Path, probs: _Problems, known_models: list[str]) -> dict:
     """Check what needs no FMU but more than one key (the schema checked each key alone);
-    return the pieces found. A value the schema refused is :data:`schema.INVALID` here."""
+    return the pieces found. A value the schema refused is :data:`INVALID` here."""
     d = doc.data
     st: dict[str, Any] = {"fmu_refs": {}, "experiment": None}
 
@@ -435,7 +435,7 @@ def _check_structure(doc: _Doc, file: Path, probs: _Problems, known_models: list
                     vals[k] = DEFAULTS[k]
                 else:
                     probs.add(doc.where(("experiment",)) + "." + k, "missing")
-            elif exp[k] is not schema.INVALID:
+            elif exp[k] is not INVALID:
                 vals[k] = float(exp[k])
         if "start" in vals and "stop" in vals and not vals["stop"] > vals["start"]:
             probs.add(doc.where(("experiment", "stop")),
@@ -483,7 +483,7 @@ def _check_structure(doc: _Doc, file: Path, probs: _Problems, known_models: list
             if ref is None:
                 probs.add(doc.where(cpath) + ".fmu", "missing: name a project FMU "
                           f"({', '.join(known_models) or 'see eha build'}) or a .fmu file")
-            elif ref is schema.INVALID:
+            elif ref is INVALID:
                 pass
             elif ref.lower().endswith(".fmu") or "/" in ref or "\\" in ref:
                 st["fmu_refs"][cname] = ("file", ref)
@@ -494,7 +494,7 @@ def _check_structure(doc: _Doc, file: Path, probs: _Problems, known_models: list
             else:
                 st["fmu_refs"][cname] = ("project", ref)
             every = c.get("every", 1)
-            if every is not schema.INVALID and st["experiment"] is not None:
+            if every is not INVALID and st["experiment"] is not None:
                 for p, message in check.every_problems(cname, every, st["experiment"]):
                     probs.add(doc.where(p), message)
     if st["order"] is not None and st["components"]:
@@ -514,7 +514,7 @@ def _check_structure(doc: _Doc, file: Path, probs: _Problems, known_models: list
     st["connections"] = []
     if isinstance(conns, list):
         for i, s in enumerate(conns):
-            if s is schema.INVALID:                   # refused by the schema
+            if s is INVALID:                          # refused by the schema
                 continue
             try:
                 st["connections"].append((i, Connection.parse(s)))
@@ -533,7 +533,7 @@ def _check_structure(doc: _Doc, file: Path, probs: _Problems, known_models: list
             if k not in met:
                 probs.add(f"metrics.{k}", message)
                 ok = False
-        if any(v is schema.INVALID for v in met.values()):
+        if any(v is INVALID for v in met.values()):
             ok = False
         window = met.get("window")
         if window is not None and ok:
@@ -625,7 +625,7 @@ def _check_case(cname: str, levels: dict, doc: _Doc, st: dict, probs: _Problems,
                 continue
             for pname, value in values.items():
                 where = doc.where(("components", c, tbl, pname))
-                if value is schema.INVALID:           # refused by the schema
+                if value is INVALID:                  # refused by the schema
                     ok = False
                     continue
                 v = info.variables.get(pname)
@@ -745,7 +745,7 @@ def _parse_pair(s: Any) -> tuple[str, str] | None:
 
 def _valid(table: Any) -> bool:
     """A table the schema let through whole (no value of it refused)."""
-    return isinstance(table, dict) and all(v is not schema.INVALID for v in table.values())
+    return isinstance(table, dict) and all(v is not INVALID for v in table.values())
 
 
 def _check_compare(cmp: Any, factors: dict[str, list[str]], doc: _Doc,
@@ -807,7 +807,7 @@ def _check_published(pub: Any, factors: dict[str, list[str]], cmp: Compare | Non
     for tbl in out:
         t = pub.get(tbl, {})
         for k, v in (t.items() if isinstance(t, dict) else ()):
-            if v is schema.INVALID or (tbl == "eta_pct" and _parse_pair(k) is None):
+            if v is INVALID or (tbl == "eta_pct" and _parse_pair(k) is None):
                 ok = False                            # refused by the schema
             elif tbl == "values" and cmp is not None and k not in factors.get(cmp.factor, []):
                 probs.add(_key(path + (tbl, k)),

@@ -28,14 +28,12 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from ..model.case import ALGORITHMS, CONNECTION_PATTERN, METRIC_KINDS, METRIC_NAMES
 from ..model.text import _show, _typename
+from .vocabulary import APPLY, DISTRIBUTIONS, FIGURE_KINDS, INVALID
 
 __all__ = ["Msg", "ScenarioFile", "ScenarioDocument", "SweepSection", "check",
            "check_sweep", "validated", "validated_sweep", "INVALID", "json_schema_text", "json_schema", "FIGURE_KINDS", "DISTRIBUTIONS", "APPLY",
            "NAME_PATTERN", "LEVEL_PATTERN", "FILE_NAME_PATTERN"]
 
-FIGURE_KINDS = ("response", "error", "gains")
-DISTRIBUTIONS = ("uniform", "normal", "log-uniform")
-APPLY = ("plant", "model", "both")
 
 # anchored patterns; pydantic and JSON Schema both read "$" as the end of the text
 NAME_PATTERN = r"^[A-Za-z_][A-Za-z0-9_]*$"
@@ -400,16 +398,6 @@ def _validate(model: type[_Table], data: Any, prefix: tuple = (), keep: bool = F
             if how != "key":
                 refused.setdefault(path[len(prefix):], how)
     return (out, refused) if keep else out
-
-
-class _Invalid:
-    """A value the schema refused, in the data :func:`validated` returns."""
-
-    def __repr__(self) -> str:
-        return "<invalid>"
-
-
-INVALID = _Invalid()
 
 
 def validated(data: Any) -> tuple[list[tuple[tuple, str]], Any]:

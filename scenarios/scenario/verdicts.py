@@ -1,0 +1,77 @@
+"""The schema's verdict on a scenario file, remembered: a file the schema has found clean
+is not validated again.
+
+Importing pydantic and building the schema's models (:mod:`.schema`) takes about 0.2 s, a
+fifth of a one-case ``eha run``. :func:`validated` records a clean verdict as an empty file
+in the project's cache folder (``<cache>/schema/<key>``), the key being the hash of the
+file's bytes, of the schema's sources (``schema.py``, ``vocabulary.py`` and the
+``model/case.py`` and ``model/text.py`` it builds on) and of the installed pydantic and
+pydantic-core (their paths, sizes and time stamps); a later load of the same bytes under the
+same schema skips the validation and does not import pydantic. A file with problems is
+always validated again (its messages come from the schema), and so is every file where the
+cache folder cannot be read or written.
+"""
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import os
+from pathlib import Path
+from typing import Any
+
+from ehaplant.kernel import cache_root
+
+__all__ = ["validated", "verdict_file"]
+
+_HERE = Path(__file__).resolve().parent
+_SOURCES = (_HERE / "schema.py", _HERE / "vocabulary.py", _HERE.parent / "model" / "case.py",
+            _HERE.parent / "model" / "text.py")
+_schema_key: list[bytes] = []
+
+
+def _schema_identity() -> bytes:
+    """The hash of what the schema's verdict depends on besides the file (once per process)."""
+    if not _schema_key:
+        h = hashlib.sha256(b"eha-cosim schema verdict 1\0")
+        for src in _SOURCES:
+            h.update(src.read_bytes() + b"\0")
+        for name in ("pydantic", "pydantic_core"):
+            spec = importlib.util.find_spec(name)
+            origin = spec.origin if spec is not None and spec.origin else ""
+            st = os.stat(origin) if origin else None
+            h.update(f"{name} {origin} {st.st_size if st else 0} {st.st_mtime_ns if st else 0}\0"
+                     .encode())
+        _schema_key.append(h.digest())
+    return _schema_key[0]
+
+
+def verdict_file(file_sha256: str) -> Path | None:
+    """Where the clean verdict on a file of these bytes (their SHA-256, hex) is recorded, or
+    ``None`` where the schema's sources cannot be read."""
+    try:
+        identity = _schema_identity()
+    except (OSError, ImportError, ValueError):
+        return None
+    key = hashlib.sha256(identity + file_sha256.encode()).hexdigest()[:32]
+    return cache_root() / "schema" / key
+
+
+def validated(data: Any, file_sha256: str) -> tuple[list[tuple[tuple, str]], Any]:
+    """:func:`.schema.validated` of a parsed file whose bytes hash to ``file_sha256``: no
+    problems and ``data`` itself when the schema passed these bytes before, else the
+    schema's verdict (recorded when it is clean)."""
+    marker = verdict_file(file_sha256)
+    try:
+        if marker is not None and marker.is_file():
+            return [], data
+    except OSError:
+        pass
+    from . import schema
+    found, clean = schema.validated(data)
+    if not found and marker is not None:
+        try:
+            marker.parent.mkdir(parents=True, exist_ok=True)
+            marker.touch()
+        except OSError:                   # a read-only or full cache folder: validate next time
+            pass
+    return found, clean
