@@ -7,14 +7,14 @@
    build time), so a host needs no compiler;
 2. ``ckernel-<hash>.so`` in the user's cache folder (``$XDG_CACHE_HOME/eha-cosim``, default
    ``~/.cache/eha-cosim``), compiled there on first use with the system C compiler
-   (``$CC``, ``cc`` or ``gcc``; about 0.3 s) -- the file name carries the hash of the
+   (``$CC``, ``cc`` or ``gcc``; about 0.3 s) — the file name carries the hash of the
    source, the compiler and the flags;
 
 and returns ``None`` when neither can be had (the Python or numba kernel then). Where
 Python's headers are installed, the library is compiled as a CPython extension module of
 the stable ABI too (any CPython >= 3.11 imports it) and the kernel's functions are the
-module's (about 0.2 µs per call); without them, or where the import fails, the same C
-functions are called through ctypes (about 2 µs more per call, the same results). The
+module's (about 0.4 µs per call); without them, or where the import fails, the same C
+functions are called through ctypes (about 1.5 µs more per call, the same results). The
 functions take the same arguments as the Python kernel's and return the same tuples; ``P``
 and ``atol`` must come from this kernel's ``pack``: a tuple of the values that also holds a C
 copy of them and a result buffer of its own (each core packs its own constants, so two

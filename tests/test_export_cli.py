@@ -532,7 +532,8 @@ def test_the_export_formats_of_the_command_line_are_the_exporters():
     assert EXPORT_FORMATS == (*FORMATS, "fmu")
 
 
-def test_a_run_does_not_import_the_exporters():
+def test_the_command_line_parser_does_not_import_the_exporters():
+    """Every eha command builds the whole parser: it must not pay for eha export's modules."""
     code = ("import sys; from scenarios import cli; cli.make_parser(); "
             "print(sorted(m for m in sys.modules if m.startswith('scenarios.interop')))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
