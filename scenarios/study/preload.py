@@ -24,8 +24,8 @@ from scenarios.study.runner import warm_kernel
 def warm() -> str:
     """Select the kernel as eha run's workers do and load it (numba's functions:
     :func:`scenarios.study.runner.warm_kernel`), and the master's compiled loop; the
-    kernel's name, or the error that
-    selecting it raised (the workers then select and report it themselves)."""
+    kernel's name, or the error that selecting it raised (the workers then select and
+    report it themselves)."""
     from ehaplant.kernel import default_kernel, prefer_compiled
     prefer_compiled()                       # the forkserver of eha run's workers
     try:
