@@ -75,15 +75,10 @@ def main(argv=None) -> int:
         return 1
     bindings = {"extension": ext, "ctypes": ckernel.ctypes_kernel()}
 
-    from fmus.build import build_all, stale
+    from fmudir import project_fmus
     from scenarios.cosim.master import run_case
-    from scenarios.model.fmu import project_fmu_dir
     from scenarios.scenario.loader import load_scenario
-    fmu_dir = project_fmu_dir()
-    todo = stale(fmu_dir)
-    if todo:
-        print(f"building {', '.join(todo)} ...", file=sys.stderr)
-        build_all(fmu_dir, names=todo)
+    fmu_dir = project_fmus()
     scenario = load_scenario(ROOT / "scenarios" / "paper.toml", fmu_dir=fmu_dir)
     case = {c.name: c for c in scenario.cases}["sine-FLFC"]
 

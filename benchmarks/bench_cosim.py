@@ -35,6 +35,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from fmudir import project_fmus  # noqa: E402
+
 from scenarios.cosim.direct import run_direct                                    # noqa: E402
 from tests.support.fmugen import floor_fmu                                     # noqa: E402
 from scenarios.model.case import Experiment      # noqa: E402
@@ -62,16 +64,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "cosim.json"))
     args = ap.parse_args(argv)
 
-    if args.fmu_dir:
-        fmu_dir = Path(args.fmu_dir)
-    else:
-        from fmus.build import build_all, stale
-        from scenarios.model.fmu import project_fmu_dir
-        fmu_dir = project_fmu_dir()
-        todo = stale(fmu_dir)
-        if todo:
-            print(f"building {', '.join(todo)} ...", file=sys.stderr)
-            build_all(fmu_dir, names=todo)
+    fmu_dir = project_fmus(args.fmu_dir)
     scenario = load_scenario(ROOT / "scenarios" / "paper.toml", fmu_dir=fmu_dir)
     cases = [c for c in scenario.cases if c.factors.get("signal") == "sine"]
     if args.stop:

@@ -42,6 +42,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from fmudir import project_fmus  # noqa: E402
+
 from scenarios.cosim.results import write_json_atomic                # noqa: E402
 from scenarios.sweep.runner import run_sweep                          # noqa: E402
 from scenarios.sweep.spec import load_sweep                           # noqa: E402
@@ -194,16 +196,7 @@ def main(argv=None) -> int:
     if args.cases % 4:
         ap.error("--cases must be a multiple of 4 (4 controllers per plant)")
 
-    if args.fmu_dir:
-        fmu_dir = Path(args.fmu_dir)
-    else:
-        from fmus.build import build_all, stale
-        from scenarios.model.fmu import project_fmu_dir
-        fmu_dir = project_fmu_dir()
-        todo = stale(fmu_dir)
-        if todo:
-            print(f"building {', '.join(todo)} ...", file=sys.stderr)
-            build_all(fmu_dir, names=todo)
+    fmu_dir = project_fmus(args.fmu_dir)
 
     tmp = Path(tempfile.mkdtemp(prefix="eha-bench-sweep-"))
     scenario = tmp / "bench.toml"
