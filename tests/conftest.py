@@ -1,6 +1,8 @@
 """Fixtures shared by the plant tests."""
 from __future__ import annotations
 
+import os
+
 import pytest
 
 from tests.support import profiles
@@ -24,6 +26,11 @@ def pytest_unconfigure(config):
 
 
 _EXIT = pytest.StashKey[int]()
+
+# the thousands of scenario texts the tests write would each leave a verdict file in the
+# user's cache folder (scenarios/scenario/verdicts.py); tests/test_scenario_verdicts.py turns
+# it on where it is the subject
+os.environ.setdefault("EHA_SCHEMA_VERDICTS", "0")
 
 
 @pytest.fixture(scope="session")

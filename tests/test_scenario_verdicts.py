@@ -24,6 +24,11 @@ def gain_fmu(tmp_path_factory):
                     do_step="self.y = self.k * self.u")
 
 
+@pytest.fixture(autouse=True)
+def verdicts_on(monkeypatch):
+    monkeypatch.delenv(verdicts.ENV, raising=False)      # tests/conftest.py turns them off
+
+
 @pytest.fixture
 def cache(tmp_path, monkeypatch):
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
@@ -72,6 +77,19 @@ def test_a_new_schema_is_a_new_verdict(tmp_path, gain_fmu, cache, monkeypatch):
     assert verdicts.verdict_file("0" * 64) != before
 
 
+def test_the_verdicts_can_be_turned_off(tmp_path, gain_fmu, cache, monkeypatch):
+    monkeypatch.setenv(verdicts.ENV, "0")
+    load_scenario(write(tmp_path / "s.toml", gain_fmu))
+    assert not cache.exists()
+
+
+def test_the_folder_keeps_the_newest_verdicts(tmp_path, gain_fmu, cache, monkeypatch):
+    monkeypatch.setattr(verdicts, "KEEP", 3)
+    for k in range(5):
+        load_scenario(write(tmp_path / f"s{k}.toml", gain_fmu, stop=f"0.{k + 1}"))
+    assert len(list(cache.iterdir())) == 3
+
+
 def test_an_unwritable_cache_folder_only_costs_time(tmp_path, gain_fmu, monkeypatch):
     blocker = tmp_path / "file"
     blocker.write_text("")                         # the cache folder would be under a file
@@ -86,6 +104,7 @@ def test_a_second_run_does_not_import_pydantic(tmp_path, gain_fmu):
             "load_scenario; load_scenario(Path(sys.argv[1])); "
             "print('pydantic' in sys.modules)")
     env = {**os.environ, "XDG_CACHE_HOME": str(tmp_path / "cache")}
+    env.pop(verdicts.ENV, None)
     seen = [subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True,
                            text=True, cwd=ROOT, env=env, timeout=120) for _ in range(2)]
     assert [r.returncode for r in seen] == [0, 0], seen[0].stderr + seen[1].stderr

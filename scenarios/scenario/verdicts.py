@@ -9,7 +9,8 @@ file's bytes, of the schema's sources (``schema.py``, ``vocabulary.py`` and the
 pydantic-core (their paths, sizes and time stamps); a later load of the same bytes under the
 same schema skips the validation and does not import pydantic. A file with problems is
 always validated again (its messages come from the schema), and so is every file where the
-cache folder cannot be read or written.
+cache folder cannot be read or written, or where ``EHA_SCHEMA_VERDICTS=0``. The folder keeps
+the newest :data:`KEEP` verdicts (older ones are removed when a new one is recorded).
 """
 from __future__ import annotations
 
@@ -21,7 +22,12 @@ from typing import Any
 
 from ehaplant.kernel import cache_root
 
-__all__ = ["validated", "verdict_file"]
+__all__ = ["validated", "verdict_file", "KEEP", "ENV"]
+
+#: the environment variable that turns the remembered verdicts off ("0")
+ENV = "EHA_SCHEMA_VERDICTS"
+#: verdicts kept in the folder: one per distinct clean file text under one schema
+KEEP = 1000
 
 _HERE = Path(__file__).resolve().parent
 _SOURCES = (_HERE / "schema.py", _HERE / "vocabulary.py", _HERE.parent / "model" / "case.py",
@@ -60,7 +66,7 @@ def validated(data: Any, file_sha256: str) -> tuple[list[tuple[tuple, str]], Any
     """:func:`.schema.validated` of a parsed file whose bytes hash to ``file_sha256``: no
     problems and ``data`` itself when the schema passed these bytes before, else the
     schema's verdict (recorded when it is clean)."""
-    marker = verdict_file(file_sha256)
+    marker = None if os.environ.get(ENV, "").strip() == "0" else verdict_file(file_sha256)
     try:
         if marker is not None and marker.is_file():
             return [], data
@@ -72,6 +78,27 @@ def validated(data: Any, file_sha256: str) -> tuple[list[tuple[tuple, str]], Any
         try:
             marker.parent.mkdir(parents=True, exist_ok=True)
             marker.touch()
+            _prune(marker.parent)
         except OSError:                   # a read-only or full cache folder: validate next time
             pass
     return found, clean
+
+
+def _prune(folder: Path) -> None:
+    """Keep the newest :data:`KEEP` verdicts in ``folder`` (another process may remove the
+    same files at the same time: a file already gone is no error)."""
+    entries = []
+    with os.scandir(folder) as it:
+        for e in it:
+            try:
+                entries.append((e.stat().st_mtime_ns, e.path))
+            except OSError:
+                pass
+    if len(entries) <= KEEP:
+        return
+    entries.sort(reverse=True)
+    for _, path in entries[KEEP:]:
+        try:
+            os.unlink(path)
+        except OSError:
+            pass
