@@ -22,7 +22,7 @@ from controllers import (FLFC, LFC, PID, FlfcParams, FpidParams, FuzzyPID, LfcPa
                          ReferenceParams)
 from controllers.fpid import G_LIMIT, PAPER_RANGES, fpid_high_frequency_gain
 from ehaplant import EhaParams
-from ehaplant.kernel import compiled_kernel
+from tests.support.kernels import fast_kernel_name
 from tests.support.loops import SINE, STEP, fast_plant, max_error, run_loop
 
 T_SINE, T_SS, T_STEP = 20.0, 10.0, 2.0
@@ -35,10 +35,9 @@ IDS = ["LFC", "FLFC"]
 
 @pytest.fixture(scope="module", autouse=True)
 def fast_kernel():
-    """The controllers' model on the numba kernel too, when it is installed."""
+    """The controllers' model on the plant's compiled kernel too."""
     with pytest.MonkeyPatch.context() as mp:
-        if compiled_kernel() is not None:
-            mp.setenv("EHA_KERNEL", "numba")
+        mp.setenv("EHA_KERNEL", fast_kernel_name())
         yield
 
 

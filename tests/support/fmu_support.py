@@ -16,14 +16,14 @@ from scenarios.cosim.master import shared_callbacks, subscribe
 
 @contextlib.contextmanager
 def compiled_kernel_env():
-    """``EHA_KERNEL=numba`` (unless set; ``python`` without numba) while the block runs:
-    plants built in it, in this process or in the processes it starts, run on the compiled
-    kernel when numba is installed (``auto`` would take it only in eha's own commands). For
-    long runs whose subject is not the kernel (the kernels give the same results,
-    tests/test_plant_integrator.py)."""
-    from ehaplant.kernel import compiled_kernel
+    """``EHA_KERNEL`` set to a compiled kernel (unless set) while the block runs: the C
+    kernel where it can be had, else numba, else the Python kernel
+    (:func:`tests.support.kernels.fast_kernel`); plants built in it, in this process or in the
+    processes it starts, run on it. For long runs whose subject is not the kernel (the kernels
+    give the same results, tests/test_ckernel.py, tests/test_plant_integrator.py)."""
+    from tests.support.kernels import fast_kernel_name
     old = os.environ.get("EHA_KERNEL")
-    os.environ["EHA_KERNEL"] = old or ("numba" if compiled_kernel() is not None else "python")
+    os.environ["EHA_KERNEL"] = old or fast_kernel_name()
     try:
         yield
     finally:
