@@ -74,6 +74,11 @@ def test_every_function_is_the_python_kernels_bit_for_bit(ck):
                         ("rodas_step", (x, v, p1, p2, w, d, 1e-4))):
             assert tuple(getattr(ck, f)(*args, Pc)) == tuple(getattr(python_kernel, f)(*args, Pp)), \
                 (f, args)
+        if rnd.random() < 0.05:             # the integrator over one sample, as the LFC calls it
+            scale = (1e-3, 1e-3, 1e5, 1e5)
+            ac, ap = ck.pack([1e-6 * c for c in scale]), python_kernel.pack([1e-6 * c for c in scale])
+            args = (x, v, abs(p1), abs(p2), w, d, 1e-3, 1e-4, 1e-3, 1e-6)
+            assert ck.advance(*args, ac, Pc) == python_kernel.advance(*args, ap, Pp), args
 
 
 def test_a_plant_run_is_the_python_kernels_bit_for_bit(ck):
