@@ -34,6 +34,8 @@ import tempfile
 from pathlib import Path
 from types import SimpleNamespace
 
+from .cache import cache_root
+
 __all__ = ["make_kernel", "python_kernel", "compiled_kernel", "default_kernel", "kernel_named",
            "kernel_choice", "in_native_host", "CHOICES",
            "STATUS_OK", "STATUS_STEP_TOO_SMALL", "STATUS_NONFINITE", "FUNCTIONS", "INDEX"]
@@ -80,14 +82,6 @@ INDEX = SimpleNamespace(N=python_kernel.module.N_CONSTANTS,
                            if k.startswith("I_")})
 
 _compiled = None
-
-
-def cache_root() -> Path:
-    """The project's cache folder: ``$XDG_CACHE_HOME/eha-cosim`` (an absolute
-    ``XDG_CACHE_HOME``; a relative one is ignored, as the XDG specification says), else
-    ``~/.cache/eha-cosim``. What is cached there is named by the hash of what made it."""
-    xdg = os.environ.get("XDG_CACHE_HOME", "")
-    return (Path(xdg) if os.path.isabs(xdg) else Path.home() / ".cache") / "eha-cosim"
 
 
 def stable_source() -> Path | None:
@@ -229,7 +223,7 @@ def default_kernel():
         if choice == "c":
             raise RuntimeError("EHA_KERNEL=c but the C kernel cannot be had: there is no "
                                "prebuilt library (an FMU built by eha build carries one) and no "
-                               "C compiler (cc, gcc or $CC); install one or unset EHA_KERNEL "
+                               "C compiler ($CC, cc, gcc or clang); install one or unset EHA_KERNEL "
                                "(auto)")
     if choice == "auto" and (not _prefer_compiled or in_native_host()):
         return python_kernel

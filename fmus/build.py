@@ -82,30 +82,14 @@ def _stage(tmp: Path, name: str) -> tuple[Path, list[Path]]:
             target.parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(src, target)
         staged.append(dst)
-    # the plant's C kernel, prebuilt: a host needs no compiler for it (without a compiler
-    # here the FMU compiles it where it runs, if it can, else runs the Python kernel)
+    # the plant's C kernel, prebuilt (the library compiled once per machine into the cache
+    # folder): a host needs no compiler for it (without a compiler here the FMU compiles it
+    # where it runs, if it can, else runs the Python kernel)
     from ehaplant import ckernel
-    library = _ckernel_library()
+    library = ckernel.library_file()
     if library is not None:
-        (tmp / "pkgs" / "ehaplant" / ckernel.LIBRARY).write_bytes(library)
+        shutil.copyfile(library, tmp / "pkgs" / "ehaplant" / ckernel.LIBRARY)
     return script, staged
-
-
-_ckernel_cache: dict[bytes, bytes | None] = {}
-
-
-def _ckernel_library() -> bytes | None:
-    """The C kernel's shared library, compiled once per process and source (None without a
-    compiler)."""
-    from ehaplant import ckernel
-    key = ckernel.SOURCE.read_bytes()
-    if key not in _ckernel_cache:
-        with tempfile.TemporaryDirectory(prefix="eha_ckernel_") as tmp:
-            try:
-                _ckernel_cache[key] = ckernel.compile_library(Path(tmp) / ckernel.LIBRARY).read_bytes()
-            except RuntimeError:
-                _ckernel_cache[key] = None
-    return _ckernel_cache[key]
 
 
 def _model_identifier(md: bytes) -> str:

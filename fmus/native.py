@@ -40,6 +40,8 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
+from ehaplant.cache import compiler
+
 __all__ = ["HOST_FILE", "SHIM_SOURCE", "NativeSupport", "native_support", "host_requirements",
            "compile_shim", "make_native", "REQUIRES_PYTHON"]
 
@@ -71,13 +73,6 @@ def _libpython() -> Path | None:
     return None
 
 
-def _compiler() -> str | None:
-    for cand in (os.environ.get("CC"), "cc", "gcc", "clang"):
-        if cand and shutil.which(cand):
-            return shutil.which(cand)
-    return None
-
-
 def native_support() -> NativeSupport:
     """Whether this build interpreter and machine can make native-loadable FMUs, and why not."""
     if os.environ.get(ENV_SWITCH, "").strip().lower() in ("0", "no", "off", "false"):
@@ -90,7 +85,7 @@ def native_support() -> NativeSupport:
     if _libpython() is None:
         return NativeSupport(False, f"{sys.base_prefix} has no shared libpython (Python built "
                                     f"without --enable-shared)")
-    cc = _compiler()
+    cc = compiler()
     if cc is None:
         return NativeSupport(False, "no C compiler (cc, gcc or clang) on PATH")
     include = sysconfig.get_paths()["include"]

@@ -20,7 +20,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from ehaplant.kernel import cache_root
+from ehaplant.cache import cache_root
 
 __all__ = ["validated", "verdict_file", "KEEP", "ENV"]
 
