@@ -151,6 +151,19 @@ def _make(lib, ext=None) -> SimpleNamespace:
     else:
         functions = {name: _plain(_bind(lib, "eha_" + name, *[_D] * nd, _VP, _VP), nout)
                      for name, (nd, nout) in _PLAIN.items()}
+        # the two the LFC/FLFC call every sample, written out (the factory's *args costs
+        # about 0.3 µs more per call)
+        c_gam = _bind(lib, "eha_gammas", *[_D] * 4, _VP, _VP)
+        c_rhs = _bind(lib, "eha_rhs", *[_D] * 6, _VP, _VP)
+
+        def gammas(x, v, p1, p2, P):
+            c_gam(x, v, p1, p2, P.addr, P.oaddr)
+            return tuple(P.out[:4])
+
+        def rhs(x, v, p1, p2, omega, d, P):
+            c_rhs(x, v, p1, p2, omega, d, P.addr, P.oaddr)
+            return tuple(P.out[:4])
+
         d12 = [_D] * 10 + [_VP, _VP, _VP]
         c_adv = _bind(lib, "eha_advance", *d12)
         c_advo = _bind(lib, "eha_advance_outputs", *d12)
@@ -166,7 +179,8 @@ def _make(lib, ext=None) -> SimpleNamespace:
             return (o[0], o[1], o[2], o[3], o[4], int(o[5]), int(o[6]), int(o[7]),
                     o[8], o[9], o[10], o[11])
 
-        functions.update(advance=advance, advance_outputs=advance_outputs)
+        functions.update(gammas=gammas, rhs=rhs, advance=advance,
+                         advance_outputs=advance_outputs)
     # the four that take no P are the Python kernel's (they are internal to the C code)
     return SimpleNamespace(orifice=py.orifice, smooth_step=py.smooth_step, lu=py.lu,
                            solve=py.solve, **functions, pack=packed, name="c", module=None,
