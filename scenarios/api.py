@@ -159,7 +159,9 @@ class Study:
         step : float, optional
             The communication step [s]; ``stop - start`` must be a whole number of steps.
         jobs : int, default 1
-            Worker processes running the cases; 1 runs them in this process.
+            Worker processes running the cases; 1 runs them in this process. Every worker
+            imports the main script again, so with jobs > 1 a script must run its cases
+            under ``if __name__ == "__main__":``.
         out : str or Path, optional
             Also write the files of ``eha run`` into this folder while running (see
             :meth:`StudyResult.save` for writing them afterwards).

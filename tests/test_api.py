@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import io
 import json
+import os
 import re
 import subprocess
 import sys
@@ -249,6 +250,30 @@ def test_a_failing_case_is_a_status_not_an_exception(study):
     with pytest.raises(KeyError, match="failed, it has no signals"):
         res["plant.x"]
     assert "failed" in repr(res)
+
+
+def test_a_script_without_the_main_guard_is_told_so(tmp_path, short_paper, project_fmu_dir):
+    """jobs=2 from a script that runs its cases when imported: every worker imports it again
+    (multiprocessing's rule), leaves at once without a traceback, and each case's error
+    says what to do; the script itself goes on to its end."""
+    script = tmp_path / "unguarded.py"
+    script.write_text(
+        "import json, scenarios\n"
+        f"study = scenarios.load({str(short_paper)!r}, fmu_dir={str(project_fmu_dir)!r}, "
+        "build=False)\n"
+        "run = study.run(['step-PID', 'step-FPID'], jobs=2, plots=False)\n"
+        "print(json.dumps({n: [r.status, r.error] for n, r in run.items()}))\n")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        [str(ROOT)] + [p for p in [os.environ.get("PYTHONPATH")] if p])}
+    proc = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                          timeout=300, env=env)
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr
+    got = json.loads(proc.stdout)                     # printed once: no worker got that far
+    assert list(got) == ["step-PID", "step-FPID"]
+    for status, error in got.values():
+        assert status == "failed"
+        assert error.startswith(f"the script {script} is imported again by every worker")
+        assert 'if __name__ == "__main__":' in error and "jobs=1" in error
 
 
 def test_to_pandas(memory_run, monkeypatch):

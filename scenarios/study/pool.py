@@ -15,18 +15,24 @@ times; a crash (SIGSEGV, SIGABRT, ...) or one kill too many hands the task to
 ``on_died`` instead of a result. A worker that dies before it is ready (its imports or
 its initializer failed) raises :class:`WorkerStartError`. Dask stays the cluster engine
 (:mod:`scenarios.sweep.execute`); this is the pool of one machine.
+
+A worker imports the user's main script again before it starts (multiprocessing's rule
+where workers are not forked from the script's process). When that script starts the pool
+itself (no ``if __name__ == "__main__":`` guard), the worker leaves at once with
+:data:`UNGUARDED_MAIN`, without a traceback, and the error of the parent says so.
 """
 from __future__ import annotations
 
 import os
 import signal
+import sys
 import time as _time
 from collections import deque
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
 __all__ = ["run_pool", "PoolTimes", "WorkerStartError", "RETRIES", "signal_name",
-           "start_early", "PRELOAD"]
+           "start_early", "PRELOAD", "UNGUARDED_MAIN"]
 
 #: times a task whose worker was killed from outside runs again before ``on_died``
 RETRIES = 3
@@ -35,6 +41,8 @@ PRELOAD = ["scenarios.study.preload"]
 #: exit codes of a worker killed from outside (an FMU's crash is SIGSEGV, SIGABRT, ...)
 KILLED = frozenset(-int(getattr(signal, n)) for n in ("SIGKILL", "SIGTERM", "SIGHUP")
                    if hasattr(signal, n))
+#: exit code of a worker whose re-import of the main script would start the pool again
+UNGUARDED_MAIN = 86
 
 
 class WorkerStartError(RuntimeError):
@@ -69,10 +77,33 @@ def _context():
     return mp.get_context("spawn")
 
 
+def _leave_if_bootstrapping() -> None:
+    """In a worker that is still importing the main script (multiprocessing's bootstrap),
+    where starting processes raises: leave at once with :data:`UNGUARDED_MAIN`, without
+    the traceback (the parent explains it, see :func:`_start_error`)."""
+    import multiprocessing as mp
+    if getattr(mp.current_process(), "_inheriting", False):
+        for stream in (sys.stdout, sys.stderr):
+            stream.flush()
+        os._exit(UNGUARDED_MAIN)
+
+
+def _start_error(code: int | None) -> WorkerStartError:
+    """The error for a worker that died before it was ready with exit code ``code``."""
+    if code == UNGUARDED_MAIN:
+        main = getattr(sys.modules.get("__main__"), "__file__", None) or "of this process"
+        return WorkerStartError(
+            f"the script {main} is imported again by every worker process, so what runs "
+            'the cases must sit under `if __name__ == "__main__":` (Python\'s '
+            "multiprocessing rule), or run with jobs=1")
+    return WorkerStartError(f"a local worker process failed to start ({signal_name(code)})")
+
+
 def start_early() -> None:
     """Start the forkserver now, so that it imports :data:`PRELOAD` while this process goes
     on (loads the scenario); :func:`run_pool` then forks its workers from it at once.
     Nothing where workers are spawned."""
+    _leave_if_bootstrapping()
     if _context().get_start_method() == "forkserver":
         from multiprocessing import forkserver
         forkserver.ensure_running()
@@ -172,8 +203,7 @@ class _Pool:
         w.proc.join(5.0)
         code = w.proc.exitcode
         if not w.ready:
-            raise WorkerStartError(f"a local worker process failed to start "
-                                   f"({signal_name(code)})")
+            raise _start_error(code)
         self.workers.remove(w)
         w.conn.close()
         task, w.task = w.task, None
@@ -204,6 +234,7 @@ def run_pool(tasks: Sequence, run: Callable[[Any], Any], on_result: Callable[[An
 
     if not tasks:
         return PoolTimes(0)
+    _leave_if_bootstrapping()
     pool = _Pool(tasks, (dict(os.environ), run, initializer, initargs), on_result, on_died)
     n = min(workers, len(tasks))
     t0 = _time.perf_counter()
