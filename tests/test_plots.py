@@ -294,3 +294,32 @@ def test_drawing_processes_share_the_jobs_and_a_failed_one_is_redone(tmp_path):
     done = [p.name.split("-") for p in tmp_path.iterdir()]
     assert sorted(int(i) for i, _ in done) == list(range(6))    # each job once
     assert {int(i) for i, pid in done if int(pid) != parent} <= {0, 2, 4}
+
+
+def test_no_drawing_process_is_forked_while_another_thread_runs(tmp_path, monkeypatch):
+    # as in a Jupyter kernel: a forked child of a threaded process can deadlock, so the
+    # jobs and the eager figures are drawn here, one after another
+    import os
+    import threading
+    from scenarios.study.output import FigureWriter, _in_parallel
+
+    def no_fork():
+        raise AssertionError("forked while another thread runs")
+
+    monkeypatch.setattr(os, "fork", no_fork)
+    stop = threading.Event()
+    other = threading.Thread(target=stop.wait)
+    other.start()
+    try:
+        ran = []
+        _in_parallel([lambda i=i: ran.append((i, os.getpid())) for i in range(4)], 2)
+        assert sorted(ran) == [(i, os.getpid()) for i in range(4)]
+        w = FigureWriter([FIG13], CASES, CASES, tmp_path, _data, eager=True)
+        w._import.join()                           # matplotlib imported: it would fork now
+        for name in FIG13.cases:
+            w.case_done(name, "ok")
+        assert w.finish(parallel=2) == [tmp_path / FIG13.file]
+        assert (tmp_path / FIG13.file).stat().st_size > 10_000
+    finally:
+        stop.set()
+        other.join()

@@ -17,6 +17,7 @@ import contextlib
 import gc
 import os
 import sys
+import threading
 from pathlib import Path
 from typing import Callable, Iterable, Mapping, Sequence
 
@@ -73,8 +74,10 @@ class FigureWriter:
     name of the scenario to its :class:`~scenarios.model.case.Case`; ``note`` ends each
     figure's subtitle (the run's overrides). A thread imports matplotlib while the first
     cases run; the process that takes the cases' results does not draw (it forks), so the
-    summary's wall time still ends with the last case. benchmarks/bench_figures.py
-    measures the drawing on one process against several.
+    summary's wall time still ends with the last case. A process that runs other threads
+    (a Jupyter kernel) is not forked (:func:`_alone`): its figures are drawn at
+    :meth:`finish`. benchmarks/bench_figures.py measures the drawing on one process
+    against several.
     """
 
     def __init__(self, figures, cases: Mapping, selected: Iterable[str], out_dir: Path,
@@ -95,7 +98,6 @@ class FigureWriter:
         self._import = None
         self._error: BaseException | None = None
         if eager and self.figures and _can_fork():
-            import threading
             self._import = threading.Thread(target=self._imports, name="eha-figures",
                                             daemon=True)
             self._import.start()
@@ -122,7 +124,8 @@ class FigureWriter:
     def case_done(self, name: str, status: str) -> None:
         """Case ``name`` has finished (``"ok"`` or ``"failed"``): with ``eager``, draw the
         figures it completes on a forked process (one such process at a time, once
-        matplotlib is imported; what waits is drawn by the next one or at :meth:`finish`)."""
+        matplotlib is imported and no other thread runs; what waits is drawn by the next
+        one or at :meth:`finish`)."""
         self.status[name] = status
         if self._import is None:
             return
@@ -132,13 +135,14 @@ class FigureWriter:
                 self._todo.append(f)
         self._reap(block=False)
         if self._todo and not self._children and not self._import.is_alive() \
-                and self._error is None:
+                and self._error is None and _alone():
             todo, self._todo = self._todo, []
             self._fork(todo)
 
     def _fork(self, figures: list) -> None:
-        """Draw ``figures`` on a process forked from this one (no other thread runs now):
-        it leaves with ``os._exit`` (it calls no FMU and runs no exit-time destructor)."""
+        """Draw ``figures`` on a process forked from this one (no other thread runs now,
+        :func:`_alone`): it leaves with ``os._exit`` (it calls no FMU and runs no exit-time
+        destructor)."""
         for stream in (sys.stdout, sys.stderr):
             stream.flush()
         pid = os.fork()
@@ -231,15 +235,23 @@ def _can_fork() -> bool:
     return sys.platform.startswith("linux") and hasattr(os, "fork")
 
 
+def _alone() -> bool:
+    """This process may fork now: on Linux, and no thread runs in it but this one (a child
+    forked from a process with other threads, such as a Jupyter kernel's, can deadlock on a
+    lock one of them held; Python 3.12 warns of it)."""
+    return _can_fork() and threading.active_count() == 1
+
+
 def _in_parallel(jobs: list[Callable[[], None]], parallel: int,
                  costs: Sequence[float] | None = None) -> None:
-    """Run ``jobs``, on up to ``parallel`` processes forked from this one (on Linux; the
-    caller runs no other thread then): this process and each child take the next job not
-    taken, the costliest first (``costs``, default the given order), from a pipe, until
-    none is left; a child leaves with ``os._exit`` (it calls no FMU and runs no exit-time
-    destructor). The jobs no child finished run again here, where their error shows."""
+    """Run ``jobs``, on up to ``parallel`` processes forked from this one (on Linux, while
+    no other thread runs, :func:`_alone`; else here, one after another): this process and
+    each child take the next job not taken, the costliest first (``costs``, default the
+    given order), from a pipe, until none is left; a child leaves with ``os._exit`` (it
+    calls no FMU and runs no exit-time destructor). The jobs no child finished run again
+    here, where their error shows."""
     n = min(parallel, len(jobs))
-    if n <= 1 or not _can_fork() or len(jobs) > 16_000:     # the pipe holds 64 KiB
+    if n <= 1 or not _alone() or len(jobs) > 16_000:        # the pipe holds 64 KiB
         with _gc_off():
             for job in jobs:
                 job()
@@ -261,6 +273,8 @@ def _in_parallel(jobs: list[Callable[[], None]], parallel: int,
         stream.flush()
     children = []
     for _ in range(n - 1):
+        if not _alone():                                     # a thread has started since
+            break
         pid = os.fork()
         if pid == 0:                                         # the child: jobs, then out
             gc.disable()                                     # see _gc_off
