@@ -15,9 +15,13 @@ simulated: 8 cases), timed from its start to its exit, as a user sees it:
   comparison (slow: about a minute on 2 cores).
 
 The real-time factor is simulated time / wall time of the process. The CPU column counts
-the process and the children it waited for: with ``--jobs`` > 1 the workers are forked by
-multiprocessing's forkserver, which is not waited for, so there it is the main process's
-CPU only (the ``--jobs 1`` runs give the whole CPU time). Goals: warm ≥ 15× on
+every process of the run: on Linux this benchmark is a child subreaper
+(``PR_SET_CHILD_SUBREAPER``), so the processes that the run leaves behind when it exits
+(multiprocessing's forkserver and its worker processes, which the ``eha`` process does
+not wait for) become its children, and it waits for them after each run; their CPU time
+joins the column with that of the ``eha`` process and the figure-drawing processes it
+waited for. Elsewhere the column is the ``eha`` process and the children it waited for
+(with ``--jobs`` > 1 that leaves out the workers). Goals: warm ≥ 15× on
 2 cores at load ≤ 1, cold within 2× of warm (cold/warm ≤ 2), sine-FLFC ≥ 25× (checked
 for the case as ``eha run`` reports it and for its whole process, start-up included).
 The machine may be shared: every run records the 1-minute load average before and after it and the CPU
@@ -67,6 +71,32 @@ def _children_cpu() -> float:
     return r.ru_utime + r.ru_stime
 
 
+def _become_subreaper() -> bool:
+    """Make this process the reaper of the orphans among its descendants (Linux), so that
+    :func:`_reap_orphans` can wait for them and count their CPU time; False elsewhere."""
+    if not sys.platform.startswith("linux"):
+        return False
+    import ctypes
+    libc = ctypes.CDLL(None, use_errno=True)
+    return libc.prctl(36, 1, 0, 0, 0) == 0              # PR_SET_CHILD_SUBREAPER
+
+
+def _reap_orphans(timeout: float = 10.0) -> None:
+    """Wait for the processes a run left behind (they end when the run's pipes close)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            pid, _ = os.waitpid(-1, os.WNOHANG)
+        except ChildProcessError:
+            return                                        # none left
+        if pid == 0:
+            if time.monotonic() > deadline:
+                print("warning: a process of the run is still alive; its CPU time is not "
+                      "counted", file=sys.stderr)
+                return
+            time.sleep(0.005)
+
+
 def run_eha(args: list[str], env: dict, out: Path, *, plots: bool = False,
             python: str = sys.executable, root: Path = ROOT) -> dict:
     """One ``eha run`` process (of the checkout ``root``, with ``python``): wall, CPU (itself
@@ -78,6 +108,7 @@ def run_eha(args: list[str], env: dict, out: Path, *, plots: bool = False,
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, env=env, cwd=root, capture_output=True, text=True)
     wall = time.perf_counter() - t0
+    _reap_orphans()
     cpu = _children_cpu() - cpu0
     if proc.returncode != 0:
         raise SystemExit(f"{' '.join(cmd)} failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
@@ -231,6 +262,12 @@ def _figures(runs: dict[str, list[dict]], plots_only: bool) -> dict:
         figures["plots_wall_s_median"] = statistics.median(r["wall_s"] for r in runs["plots"])
         figures["plots_over_no_plots"] = [a["wall_s"] / b["wall_s"]
                                           for a, b in zip(runs["plots"], runs["warm"])]
+        # CPU seconds of the whole run (every process, see the CPU column) and the cores it
+        # kept busy: with 2 cores the wall time cannot fall below CPU / 2
+        for name, key in (("warm", "no_plots"), ("plots", "plots")):
+            figures[f"{key}_cpu_s_median"] = statistics.median(r["cpu_s"] for r in runs[name])
+            figures[f"{key}_cores_busy_median"] = statistics.median(
+                r["cpu_s"] / r["wall_s"] for r in runs[name])
     if "base-plots" in runs:
         figures["base_plots_wall_s"] = best("base-plots")["wall_s"]
         figures["base_no_plots_wall_s"] = best("base-warm")["wall_s"]
@@ -264,6 +301,7 @@ def _goals(figures: dict, plots_only: bool) -> dict[str, bool]:
 
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
+    subreaper = _become_subreaper()
 
     subprocess.run([sys.executable, "-m", "scenarios.cli", "build", "--stale"], cwd=ROOT,
                    check=True, capture_output=True, env=dict(os.environ, PYTHONPATH=str(ROOT)))
@@ -283,6 +321,7 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"runs": runs, "figures": figures, "goals": goals,
+                               "cpu_counts_every_process": subreaper,
                                "profile": prof, "python": platform.python_version(),
                                "platform": platform.platform()}, indent=1))
     print(f"\nwrote {out}")
