@@ -323,3 +323,73 @@ def test_no_drawing_process_is_forked_while_another_thread_runs(tmp_path, monkey
     finally:
         stop.set()
         other.join()
+
+
+def _step_figure():
+    t = np.arange(0.0, 2.0 + 5e-4, 1e-3)
+    cases = {**CASES, "step-LFC": _case("step", "LFC", FLFC, stop=2.0)}
+    spec = Figure("f.png", "response", ("step-LFC", "step-FLFC"), "Fig. 10")
+    return spec, cases, lambda n: (["time", "reference.yd", "plant.x"], np.column_stack(
+        [t, np.full_like(t, 0.010), 0.010 * (1 - np.exp(-t / (0.05 if n == "step-LFC" else 0.03)))]))
+
+
+def _pixels(fig, path):
+    import matplotlib.image as mi
+    return mi.imread(plots.save_figure(fig, path))
+
+
+def test_titles_placed_at_the_top_are_where_matplotlib_would_put_them(tmp_path, monkeypatch):
+    # _title gives the titles' y (the top of the axes) so that the draw does not measure the
+    # y axis for each title: the pixels are those of matplotlib's automatic placement
+    drawn = {}
+    for auto in (False, True):
+        if auto:
+            monkeypatch.setattr(plots, "_title", lambda ax, label, **kw: ax.set_title(label, **kw))
+        for spec, cases, data in [(FIG11, CASES, _data), (FIG13, CASES, _data),
+                                  (GAINS, CASES, _data), _step_figure()]:
+            fig = render_figure(spec, cases, data)
+            drawn.setdefault(spec.file, []).append(_pixels(fig, tmp_path / f"{auto}-{spec.file}"))
+    for name, (ours, theirs) in drawn.items():
+        assert np.array_equal(ours, theirs), name
+
+
+def test_a_title_rises_above_the_offset_text_of_its_y_axis(monkeypatch):
+    # gains of about 3e-7: the y axis prints "1e-7" above it, where the left title would be
+    def tiny(name):
+        cols, arr = _data(name)
+        arr = arr.copy()
+        arr[:, 3] *= 1e-10
+        return cols, arr
+
+    def overlap(fig):
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        FigureCanvasAgg(fig).draw()
+        ax = fig.axes[0]
+        offset = ax.yaxis.offsetText
+        assert offset.get_text()                             # the axis prints an offset
+        r = fig.canvas.get_renderer()
+        return ax._left_title.get_window_extent(r).overlaps(offset.get_window_extent(r))
+
+    assert not overlap(render_figure(GAINS, CASES, tiny))
+    # the test can fail: a title put at the top regardless would cover the offset text
+    monkeypatch.setattr(plots, "_title", lambda ax, label, **kw: ax.set_title(label, y=1.0, **kw))
+    assert overlap(render_figure(GAINS, CASES, tiny))
+
+
+def test_what_the_layout_leaves_out_lies_inside_its_axes():
+    # insets and legends are left out of the constrained layout (plots._inside) because they
+    # lie inside their axes, where they cannot change the layout
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    checked = 0
+    for spec, cases, data in [(FIG11, CASES, _data), (FIG13, CASES, _data), _step_figure()]:
+        fig = render_figure(spec, cases, data)
+        FigureCanvasAgg(fig).draw()
+        r = fig.canvas.get_renderer()
+        for ax in fig.axes:
+            for a in [*ax.child_axes, *([ax.get_legend()] if ax.get_legend() else [])]:
+                assert not a.get_in_layout()
+                box, frame = a.get_window_extent(r), ax.get_window_extent(r)
+                assert frame.x0 <= box.x0 and box.x1 <= frame.x1
+                assert frame.y0 <= box.y0 and box.y1 <= frame.y1
+                checked += 1
+    assert checked >= 5            # FIG11's two legends, FIG13's two, the inset and its legend

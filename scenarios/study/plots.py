@@ -292,6 +292,26 @@ def _line(ax, t: np.ndarray, y: np.ndarray, *args, **kw):
     return ax.plot(*display_points(t, y), *args, **kw)
 
 
+def _title(ax, label: str, **kw) -> None:
+    """``ax.set_title``, placed at the top of the axes (y = 1) where matplotlib's automatic
+    placement puts it: there the draw need not measure the y axis again for every title of
+    every axes (an eighth of the drawing of the paper's figures; the same pixels:
+    tests/test_plots.py). Called once the axes' y range is final. Where the y axis prints an
+    offset or a power of ten above it, the title is placed automatically, above that text."""
+    axis = ax.yaxis
+    fmt = axis.get_major_formatter()
+    fmt.format_ticks(axis.get_majorticklocs())         # as the draw does: sets the offset
+    ax.set_title(label, y=None if fmt.get_offset() else 1.0, **kw)
+
+
+def _inside(artist):
+    """``artist`` (an inset, a legend placed inside its axes) left out of the constrained
+    layout, which it cannot change (it lies within the axes: tests/test_plots.py), so that
+    the layout does not measure it."""
+    artist.set_in_layout(False)
+    return artist
+
+
 def _new_figure(figsize, pyplot: bool = False):
     """A figure with the constrained layout: a plain :class:`matplotlib.figure.Figure`
     (no pyplot state, no backend chosen: what the files are drawn on), or with ``pyplot``
@@ -362,7 +382,7 @@ def clip_note(clip: _Clip, unit: str) -> str:
 
 def _note_clip(ax, clip: _Clip, unit: str) -> None:
     ax.set_ylim(clip.lo, clip.hi)
-    ax.set_title(clip_note(clip, unit), loc="right", fontsize=7.5, color="0.35")
+    _title(ax, clip_note(clip, unit), loc="right", fontsize=7.5, color="0.35")
 
 
 def _columns(cols: list[str], arr: np.ndarray, *names: str) -> list[np.ndarray]:
@@ -391,7 +411,7 @@ def _step_inset(ax, avail, cases, k: float, unit: str, drawn: dict[str, str]) ->
         return False
     final, amp = lines[0][2], lines[0][3]
     d = max(1.25 * dev, 0.025 * amp)
-    ins = ax.inset_axes([0.36, 0.1, 0.6, 0.55])
+    ins = _inside(ax.inset_axes([0.36, 0.1, 0.6, 0.55]))
     for t, y, _, _, color in lines:
         _line(ins, t, y * k, lw=1.2, color=color)
     ins.axhline(final * k, color="k", ls="--", lw=1.2)
@@ -400,7 +420,7 @@ def _step_inset(ax, avail, cases, k: float, unit: str, drawn: dict[str, str]) ->
     t_end = max(float(t[-1]) for t, *_ in lines)
     ins.set_xlim(max(t_in - 0.05 * (t_end - t_in), float(lines[0][0][0])), t_end)
     ins.set_ylim((final - d) * k, (final + d) * k)
-    ins.set_title(f"near the final value (grey: ±2 % band) [{unit}]", fontsize=8)
+    _title(ins, f"near the final value (grey: ±2 % band) [{unit}]", fontsize=8)
     ins.tick_params(labelsize=8)
     ins.grid(True, alpha=0.3)
     return True
@@ -433,16 +453,16 @@ def _draw_response(fig_spec, plan, cases, avail, labels, new, colors):
         errs.append((name, t[m], np.abs(ref[m] - y[m])))
     ax.set_ylabel(axis_label(out_name, unit))
     if not tracking and _step_inset(ax, avail, cases, k, unit, drawn):
-        ax.legend(loc="lower left", bbox_to_anchor=(0.08, 0.04), fontsize=9)
+        _inside(ax.legend(loc="lower left", bbox_to_anchor=(0.08, 0.04), fontsize=9))
     else:
-        ax.legend(loc="best", fontsize=9)
+        _inside(ax.legend(loc="best", fontsize=9))
     if tracking:
         span = max(float(np.nanmax(y) - np.nanmin(y)) for _, (c, a) in avail
                    for y in _columns(c, a, spec.output))
         worst = max((float(np.nanmax(e[t >= t[0] + STARTUP_S])) for _, t, e in errs
                      if np.any(t >= t[0] + STARTUP_S)), default=math.inf)
-        ax.set_title("response" + (" (the outputs lie on top of each other at this scale)"
-                                   if worst < 0.01 * span else ""), fontsize=9, loc="left")
+        _title(ax, "response" + (" (the outputs lie on top of each other at this scale)"
+                                 if worst < 0.01 * span else ""), fontsize=9, loc="left")
         ax2 = axes[1, 0]
         peak = max(float(np.nanmax(e)) for _, _, e in errs)
         k2, unit2 = display_unit(ref_unit or out_unit, peak, small=1e-3)
@@ -464,9 +484,9 @@ def _draw_response(fig_spec, plan, cases, avail, labels, new, colors):
             ax2.axvspan(w[0], w[1], color="0.85", alpha=0.4, lw=0, label="metrics window")
         ref_var, out_var = spec.reference.partition(".")[2], spec.output.partition(".")[2]
         ax2.set_ylabel(axis_label(f"tracking error |{ref_var} − {out_var}|", unit2))
-        ax2.set_title("tracking error, log scale (dips are the error's zero crossings)",
-                      fontsize=9, loc="left")
-        ax2.legend(loc="upper right", fontsize=8, ncol=len(errs) + 1)
+        _title(ax2, "tracking error, log scale (dips are the error's zero crossings)",
+               fontsize=9, loc="left")
+        _inside(ax2.legend(loc="upper right", fontsize=8, ncol=len(errs) + 1))
         ax2.grid(True, which="both", alpha=0.25)
     for a in axes[:, 0]:
         a.grid(True, alpha=0.3)
@@ -507,11 +527,11 @@ def _draw_error(fig_spec, plan, cases, avail, labels, new, colors):
         ax.set_ylabel(axis_label(f"tracking error {ref_var} − {out_var}", unit))
         ax.set_xlabel("time [s]")
         ax.grid(True, alpha=0.3)
-        ax.legend(loc="lower right" if clip is not None else "best", fontsize=9)
+        _inside(ax.legend(loc="lower right" if clip is not None else "best", fontsize=9))
         if zoom:
-            ax.set_title("whole run" if p == 0 else
-                         f"steady state, t in [{win[0]:g}, {win[1]:g}] s (the metrics window)",
-                         fontsize=9, loc="left")
+            _title(ax, "whole run" if p == 0 else
+                   f"steady state, t in [{win[0]:g}, {win[1]:g}] s (the metrics window)",
+                   fontsize=9, loc="left")
             if p == 0:
                 w = windows[1]
                 ax.axvspan(w[0], w[1], color="0.85", alpha=0.4, lw=0)
@@ -544,7 +564,7 @@ def _draw_gains(fig_spec, plan, cases, avail, labels, new, colors):
             if j == 0:
                 ax.set_ylabel(axis_label(vname, shown_unit), fontsize=9)
             if i == 0:
-                ax.set_title(name, fontsize=10, loc="left")
+                _title(ax, name, fontsize=10, loc="left")
         axes[-1][j].set_xlabel("time [s]")
     return fig, axes
 
