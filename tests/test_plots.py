@@ -393,3 +393,15 @@ def test_what_the_layout_leaves_out_lies_inside_its_axes():
                 assert frame.y0 <= box.y0 and box.y1 <= frame.y1
                 checked += 1
     assert checked >= 5            # FIG11's two legends, FIG13's two, the inset and its legend
+
+
+def test_a_pyplot_figure_keeps_matplotlibs_own_title_placement():
+    # in a window a zoom can make an offset text appear: there the titles follow it
+    import matplotlib.pyplot as plt
+    fig = render_figure(FIG13, CASES, _data, pyplot=True)
+    try:
+        assert fig.axes[0]._autotitlepos is not False
+    finally:
+        plt.close(fig)
+    fig = render_figure(FIG13, CASES, _data)
+    assert fig.axes[0]._autotitlepos is False               # drawn once into a file: placed

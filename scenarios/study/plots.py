@@ -293,15 +293,20 @@ def _line(ax, t: np.ndarray, y: np.ndarray, *args, **kw):
 
 
 def _title(ax, label: str, **kw) -> None:
-    """``ax.set_title``, placed at the top of the axes (y = 1) where matplotlib's automatic
-    placement puts it: there the draw need not measure the y axis again for every title of
-    every axes (an eighth of the drawing of the paper's figures; the same pixels:
-    tests/test_plots.py). Called once the axes' y range is final. Where the y axis prints an
-    offset or a power of ten above it, the title is placed automatically, above that text."""
-    axis = ax.yaxis
-    fmt = axis.get_major_formatter()
-    fmt.format_ticks(axis.get_majorticklocs())         # as the draw does: sets the offset
-    ax.set_title(label, y=None if fmt.get_offset() else 1.0, **kw)
+    """``ax.set_title``; on a figure drawn once into a file (no pyplot window), placed at the
+    top of the axes (y = 1), where matplotlib's automatic placement puts it: there the draw
+    need not measure the y axis again for every title of every axes (an eighth of the
+    drawing of the paper's figures; the same pixels: tests/test_plots.py). Called once the
+    axes' y range is final. Where the y axis prints an offset or a power of ten above it,
+    and in a pyplot window (where a zoom can make one appear), the title is placed
+    automatically, above that text."""
+    y = None
+    if getattr(ax.figure.canvas, "manager", None) is None:
+        axis = ax.yaxis
+        fmt = axis.get_major_formatter()
+        fmt.format_ticks(axis.get_majorticklocs())     # as the draw does: sets the offset
+        y = None if fmt.get_offset() else 1.0
+    ax.set_title(label, y=y, **kw)
 
 
 def _inside(artist):
